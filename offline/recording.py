@@ -1,4 +1,4 @@
-"""MCAP recordings of ``clarke/**`` traffic, written and read back.
+"""MCAP recordings of ``clarke/**`` traffic: written so that a crash loses at most a second, read back even when cut short.
 
 Format (see docs/protocol.md): one channel per key, topic = the Zenoh key, message encoding
 ``msgpack``, no schema record (the msgpack maps are self-describing; the schema is
@@ -7,50 +7,156 @@ message's ``stamp`` [ns]. Metadata records:
 
 ``clarke.robot``  ``{"description": <JSON of RobotConfig.to_dict()>}``
 ``clarke.run``    free-form strings describing the run (``loop``, ``seed``, ``mode``, ...)
+
+Crash safety (:class:`McapRecorder`). The header and the metadata are written and flushed
+before the first message. Messages go into chunks that close when their log times span
+``chunk_span_s`` (0.5 s), when they hold ``chunk_bytes`` (1 MiB uncompressed), or when the
+owner closes them by wall-clock age (the recorder service does, every 20 ms); every closed
+chunk is flushed to the file at once. A writer killed at any moment (kill -9, out of memory)
+leaves the header, the metadata and every closed chunk on disk; it loses the open chunk, the
+message indexes after it and the summary. The flush hands the bytes to the operating system
+without fsync: they survive the death of the process, not a power loss or a kernel crash.
+
+Reading. A file with an intact summary (its footer's CRC matches) is read through its
+indexes. Any other file is read from its start as a stream of records, chunk by chunk, each
+chunk's CRC checked, stopping cleanly at the first record that is cut short or damaged
+(:class:`IntactRecords`). :func:`read_recording` reads either kind and says which
+(``Recording.truncated``, ``Recording.recovered``); :func:`recover_recording` (``clarke
+recover``) rewrites the intact part of a file as a complete, indexed MCAP file.
 """
 
 from __future__ import annotations
 
 import json
+import struct
+import time
+import zlib
 from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from typing import BinaryIO, Iterator
 
 import numpy as np
+from mcap.exceptions import EndOfFile, RecordLengthLimitExceeded
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
+from mcap.records import Attachment, Channel, Chunk, DataEnd, Header, McapRecord, Message, Metadata, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap.writer import Writer
 
 from common import keys, schema
-from common.errors import ClarkeError, SchemaError
+from common.errors import ClarkeError, SchemaError, ValidationError
 from common.robot import RobotConfig, robot_from_dict
 
 MESSAGE_ENCODING = "msgpack"
+ROBOT_METADATA = "clarke.robot"
+RUN_METADATA = "clarke.run"
+CHUNK_SPAN_S = 0.5          # a chunk closes once its messages' log times span this [s]
+CHUNK_BYTES = 1 << 20       # ... or once it holds this many bytes, uncompressed
+
+MAGIC = b"\x89MCAP0\r\n"
+_FOOTER = struct.Struct("<BQQQI")   # opcode, record length (20), summary start, summary offset start, summary CRC
+_MESSAGE_RECORD_BYTES = 31          # opcode 1, length 8, channel id 2, sequence 4, log time 8, publish time 8
+_MAX_CHUNK_BYTES = 1 << 30          # a chunk claiming more (uncompressed) is taken as damaged
+
+
+def _mcap_version() -> str:
+    try:
+        return version("mcap")
+    except PackageNotFoundError:
+        return "(unknown version)"
 
 
 class McapRecorder:
-    """Append wire messages to an MCAP file; channels are registered on first use per topic."""
+    """Append wire messages to an MCAP file in chunks bounded in time and size, each flushed when it closes.
 
-    def __init__(self, path: str | Path, robot: RobotConfig, run_info: dict[str, str] | None = None):
+    Parameters
+    ----------
+    path : str or Path
+        File to write (truncated if it exists).
+    robot : RobotConfig
+        Stored as the ``clarke.robot`` metadata record, written and flushed before any message.
+    run_info : dict, optional
+        Stored as the ``clarke.run`` metadata record (values become strings).
+    chunk_span_s : float
+        A chunk closes as soon as the log times of its messages span at least this [s].
+    chunk_bytes : int
+        A chunk closes as soon as its records reach this size, uncompressed [bytes].
+
+    Channels are registered on first use per topic. :meth:`end_chunk_older_than` closes the
+    open chunk by wall-clock age, for a caller that receives messages in real time. A
+    publisher whose stamps jump back and forth makes chunks short (more overhead, nothing
+    lost).
+    """
+
+    def __init__(self, path: str | Path, robot: RobotConfig, run_info: dict[str, str] | None = None, *,
+                 chunk_span_s: float = CHUNK_SPAN_S, chunk_bytes: int = CHUNK_BYTES):
+        if not chunk_span_s > 0:
+            raise ValidationError(f"chunk_span_s must be > 0, got {chunk_span_s}")
+        if not chunk_bytes >= 1024:
+            raise ValidationError(f"chunk_bytes must be >= 1024, got {chunk_bytes}")
+        if not hasattr(Writer, "flush"):
+            raise ClarkeError(f"mcap {_mcap_version()} cannot close a chunk on demand (no Writer.flush): "
+                              "install mcap >= 1.6")
+        self._span_ns = int(round(chunk_span_s * 1e9))
+        self._chunk_limit = int(chunk_bytes)
         self._file = open(path, "wb")
-        self._writer = Writer(self._file)
+        # The writer's own size rule is only a backstop: chunks end in end_chunk(), which flushes the file.
+        self._writer = Writer(self._file, chunk_size=2 * self._chunk_limit)
         self._writer.start(profile="", library="clarke-framework")
         self._channels: dict[str, int] = {}
-        self._writer.add_metadata("clarke.robot", {"description": json.dumps(robot.to_dict())})
+        self._writer.add_metadata(ROBOT_METADATA, {"description": json.dumps(robot.to_dict())})
         if run_info:
-            self._writer.add_metadata("clarke.run", {k: str(v) for k, v in run_info.items()})
+            self._writer.add_metadata(RUN_METADATA, {k: str(v) for k, v in run_info.items()})
+        self._file.flush()
+        self._chunk_messages = 0
+        self._chunk_size = 0                 # bytes in the open chunk, uncompressed (the writer's count)
+        self._chunk_first_ns = self._chunk_last_ns = 0
+        self._chunk_opened_s = 0.0           # time.monotonic() at the open chunk's first message
         self.count = 0
+        self.chunks = 0
 
     def write(self, topic: str, stamp_ns: int, payload: bytes, seq: int = 0) -> None:
         channel = self._channels.get(topic)
         if channel is None:
             channel = self._writer.register_channel(topic=topic, message_encoding=MESSAGE_ENCODING, schema_id=0)
             self._channels[topic] = channel
-        self._writer.add_message(channel_id=channel, log_time=int(stamp_ns), publish_time=int(stamp_ns),
+            self._chunk_size += 9 + 2 + 2 + 4 + len(topic.encode()) + 4 + len(MESSAGE_ENCODING) + 4
+        stamp = int(stamp_ns)
+        self._writer.add_message(channel_id=channel, log_time=stamp, publish_time=stamp,
                                  data=payload, sequence=int(seq) & 0xFFFFFFFF)
         self.count += 1
+        if self._chunk_messages == 0:
+            self._chunk_opened_s = time.monotonic()
+            self._chunk_first_ns = self._chunk_last_ns = stamp
+        else:
+            self._chunk_first_ns = min(self._chunk_first_ns, stamp)
+            self._chunk_last_ns = max(self._chunk_last_ns, stamp)
+        self._chunk_messages += 1
+        self._chunk_size += _MESSAGE_RECORD_BYTES + len(payload)
+        if self._chunk_last_ns - self._chunk_first_ns >= self._span_ns or self._chunk_size >= self._chunk_limit:
+            self.end_chunk()
+
+    def end_chunk(self) -> None:
+        """Close the open chunk (if it holds a message) and flush everything to the file."""
+        if self._chunk_messages:
+            self.chunks += 1
+            self._chunk_size = 0
+        self._chunk_messages = 0
+        self._writer.flush()
+
+    def end_chunk_older_than(self, age_s: float) -> bool:
+        """Close the open chunk if its first message was written ``age_s`` or more ago (monotonic clock)."""
+        if self._chunk_messages and time.monotonic() - self._chunk_opened_s >= age_s:
+            self.end_chunk()
+            return True
+        return False
 
     def close(self) -> None:
         if self._file.closed:
             return
+        if self._chunk_messages:
+            self.chunks += 1
         self._writer.finish()
         self._file.close()
 
@@ -110,20 +216,199 @@ class Stream:
         return self.stamp_ns.shape[0]
 
 
+class IntactRecords:
+    """The records of an MCAP file from its start, in file order, chunks opened, as far as the file is intact.
+
+    Iterating yields :class:`mcap.records.Header`, ``Metadata``, ``Schema``, ``Channel``,
+    ``Message``, ... (the records inside a chunk in place of the chunk, and only once the
+    whole chunk has been read and its CRC checked) and stops without raising at the first
+    record that is cut short or damaged: one whose length runs past the end of the file, a
+    chunk that fails to decompress or its CRC, a channel or message that refers to a schema or
+    channel not seen before. Afterwards:
+
+    ``complete``      the footer and the closing magic were read: nothing is missing
+    ``intact_bytes``  length of the intact prefix [bytes]
+    ``problem``       why reading stopped early ('' when complete)
+    ``channels``      channels seen, by id
+
+    Parameters
+    ----------
+    f : binary file
+        Positioned anywhere; read from offset 0. It must start with the MCAP magic
+        (:func:`check_mcap_start`).
+    size : int
+        Length of the file [bytes]; no record may claim more.
+    """
+
+    def __init__(self, f: BinaryIO, size: int):
+        self._f, self.size = f, size
+        self.complete = False
+        self.intact_bytes = 0
+        self.problem = ""
+        self.channels: dict[int, Channel] = {}
+        self._schemas: set[int] = set()
+
+    def __iter__(self) -> Iterator[McapRecord]:
+        self._f.seek(0)
+        records = StreamReader(self._f, emit_chunks=True, record_size_limit=self.size).records
+        self.intact_bytes = len(MAGIC)
+        while True:
+            start = self.intact_bytes
+            try:
+                record = next(records)
+                inner = self._open_chunk(record) if isinstance(record, Chunk) else [record]
+            except StopIteration:
+                self.complete, self.intact_bytes = True, self.size
+                return
+            except Exception as exc:  # noqa: BLE001 -- damaged bytes raise anything from struct, zstd, lz4, utf-8 or mcap
+                self.problem = self._describe(start, exc)
+                return
+            for item in inner:
+                if not self._known(item):
+                    self.problem = (f"{type(item).__name__.lower()} record in the record at byte {start} "
+                                    "refers to a channel or schema not seen before")
+                    return
+            yield from inner
+            self.intact_bytes = self._f.tell()
+
+    def _open_chunk(self, chunk: Chunk) -> list[McapRecord]:
+        if chunk.uncompressed_size > _MAX_CHUNK_BYTES:
+            raise ValueError(f"chunk claims {chunk.uncompressed_size} bytes uncompressed")
+        return breakup_chunk(chunk, validate_crc=True)
+
+    def _known(self, record: McapRecord) -> bool:
+        if isinstance(record, Schema):
+            self._schemas.add(record.id)
+        elif isinstance(record, Channel):
+            if record.schema_id != 0 and record.schema_id not in self._schemas:
+                return False
+            self.channels.setdefault(record.id, record)
+        elif isinstance(record, Message):
+            return record.channel_id in self.channels
+        return True
+
+    def _describe(self, start: int, exc: Exception) -> str:
+        if start >= self.size:
+            return f"the file ends at byte {start}, between two records, without a footer"
+        if isinstance(exc, RecordLengthLimitExceeded):
+            return f"the record at byte {start} runs past the end of the file"
+        if isinstance(exc, EndOfFile) or (self._f.tell() >= self.size and not isinstance(exc, CRCValidationError)):
+            return f"the file ends inside the record at byte {start}"
+        return f"damaged record at byte {start} ({type(exc).__name__}: {exc})"
+
+
+def check_mcap_start(f: BinaryIO, path: Path, size: int) -> None:
+    """Raise :class:`ClarkeError` unless the file starts with the MCAP magic."""
+    f.seek(0)
+    head = f.read(len(MAGIC))
+    if size == 0:
+        raise ClarkeError(f"{path} is empty (0 bytes): not an MCAP recording")
+    if head != MAGIC:
+        if MAGIC.startswith(head):
+            raise ClarkeError(f"{path} ends after {size} bytes, inside the MCAP magic: nothing to read")
+        raise ClarkeError(f"{path} is not an MCAP file (it does not start with the MCAP magic)")
+
+
+def has_intact_summary(f: BinaryIO, size: int) -> bool:
+    """True when the file ends in the MCAP magic after a footer whose summary CRC matches the summary."""
+    end = size - len(MAGIC) - _FOOTER.size
+    if end < len(MAGIC):
+        return False
+    f.seek(end)
+    tail = f.read(_FOOTER.size + len(MAGIC))
+    if tail[_FOOTER.size:] != MAGIC:
+        return False
+    opcode, length, summary_start, summary_offset_start, summary_crc = _FOOTER.unpack(tail[:_FOOTER.size])
+    if opcode != Opcode.FOOTER or length != _FOOTER.size - 9 or not len(MAGIC) <= summary_start <= end:
+        return False        # summary_start 0: a file without a summary
+    if summary_crc == 0:
+        return True
+    f.seek(summary_start)
+    crc = zlib.crc32(f.read(end - summary_start))
+    return zlib.crc32(tail[:_FOOTER.size - 4], crc) == summary_crc
+
+
+@dataclass
+class _Content:
+    """What a file yields: metadata and ``(topic, message)`` pairs in log-time order, and whether anything is missing."""
+
+    metadata: list[Metadata]
+    messages: list[tuple[str, Message]]
+    truncated: bool = False
+    problem: str = ""
+
+
+def _read_indexed(f: BinaryIO) -> _Content | None:
+    """Read through the summary and indexes; None when they cannot be used (then read as a stream)."""
+    try:
+        f.seek(0)
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        if summary is None:
+            return None
+        metadata = list(reader.iter_metadata())
+        messages = [(channel.topic, message) for _, channel, message in reader.iter_messages(log_time_order=True)]
+    except Exception:  # noqa: BLE001 -- a damaged index: the stream reading below says how far the file is intact
+        return None
+    return _Content(metadata, messages)
+
+
+def _read_stream(f: BinaryIO, size: int) -> _Content:
+    records = IntactRecords(f, size)
+    metadata, messages = [], []
+    for record in records:
+        if isinstance(record, Metadata):
+            metadata.append(record)
+        elif isinstance(record, Message):
+            messages.append((records.channels[record.channel_id].topic, record))
+    messages.sort(key=lambda item: item[1].log_time)   # stable: file order among equal log times
+    return _Content(metadata, messages, truncated=not records.complete,
+                    problem="" if records.complete else
+                    f"{records.problem}; {records.intact_bytes} of {size} bytes are intact")
+
+
+def _robot_of(metadata: list[Metadata], path: Path, content: _Content) -> tuple[RobotConfig, dict[str, str]]:
+    robot, run_info = None, {}
+    for meta in metadata:
+        if meta.name == ROBOT_METADATA:
+            try:
+                description = json.loads(meta.metadata["description"])
+            except (KeyError, ValueError) as exc:
+                raise ClarkeError(f"{path}: the clarke.robot metadata record has no valid 'description' JSON "
+                                  f"({type(exc).__name__}: {exc})") from None
+            robot = robot_from_dict(description, f"{path} metadata")
+        elif meta.name == RUN_METADATA:
+            run_info = dict(meta.metadata)
+    if robot is None:
+        cut = f" before the file breaks off ({content.problem})" if content.truncated else ""
+        raise ClarkeError(f"{path} has no clarke.robot metadata record{cut}: not a clarke-framework recording")
+    return robot, run_info
+
+
 @dataclass
 class Recording:
-    """A recording read back: robot, run metadata, streams by ``(segment, kind)``, rejected count."""
+    """A recording read back: robot, run metadata, streams by ``(segment, kind)``, rejected count.
+
+    ``truncated`` is True when the file was not complete (its writer was killed, or it is
+    damaged): then the streams hold what the intact part of the file holds, and ``problem``
+    says where and why reading stopped. ``recovered`` counts the messages read from the file,
+    on any topic.
+    """
 
     robot: RobotConfig
     run_info: dict[str, str]
     streams: dict[tuple[int, str], Stream]
     rejected: dict[str, int] = field(default_factory=dict)
+    truncated: bool = False
+    recovered: int = 0
+    problem: str = ""
 
     def stream(self, segment: int, kind: str) -> Stream:
         try:
             return self.streams[segment, kind]
         except KeyError:
-            raise ClarkeError(f"the recording has no {kind!r} messages for segment {segment}") from None
+            cut = " (the recording is truncated)" if self.truncated else ""
+            raise ClarkeError(f"the recording has no {kind!r} messages for segment {segment}{cut}") from None
 
     @property
     def segments(self) -> list[int]:
@@ -133,53 +418,58 @@ class Recording:
     @property
     def start_stamp_ns(self) -> int:
         """The earliest stamp of any message: the origin of time axes in figures."""
-        return min(int(st.stamp_ns[0]) for st in self.streams.values() if len(st))
+        stamps = [int(st.stamp_ns[0]) for st in self.streams.values() if len(st)]
+        if not stamps:
+            raise ClarkeError("the recording has no messages of its robot's segments")
+        return min(stamps)
 
 
 def read_recording(path: str | Path) -> Recording:
-    """Read an MCAP recording of ``clarke/<robot>/<segment>/<kind>`` topics.
+    """Read an MCAP recording of ``clarke/<robot>/<segment>/<kind>`` topics, complete or cut short.
 
-    Messages that fail validation (:func:`common.schema.decode`) are skipped and counted by
-    reason in ``Recording.rejected``; topics of other robots or other kinds are ignored.
+    A complete file is read through its indexes; a file without an intact summary as far as
+    it is intact (module docstring), with ``Recording.truncated`` set. Messages that fail
+    validation (:func:`common.schema.decode`) are skipped and counted by reason in
+    ``Recording.rejected``; topics of other robots or other kinds are ignored.
+
+    Raises
+    ------
+    ClarkeError
+        The file is missing, empty, not MCAP, or has no intact ``clarke.robot`` metadata.
     """
     path = Path(path)
     if not path.is_file():
         raise ClarkeError(f"no such recording: {path}")
-    robot = None
-    run_info: dict[str, str] = {}
+    with open(path, "rb") as f:
+        size = path.stat().st_size
+        check_mcap_start(f, path, size)
+        content = (_read_indexed(f) if has_intact_summary(f, size) else None) or _read_stream(f, size)
+    robot, run_info = _robot_of(content.metadata, path, content)
     rows: dict[tuple[int, str], list] = {}
     rejected: dict[str, int] = {}
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        for meta in reader.iter_metadata():
-            if meta.name == "clarke.robot":
-                robot = robot_from_dict(json.loads(meta.metadata["description"]), f"{path} metadata")
-            elif meta.name == "clarke.run":
-                run_info = dict(meta.metadata)
-        if robot is None:
-            raise ClarkeError(f"{path} has no clarke.robot metadata record: not a clarke-framework recording")
-        for _, channel, message in reader.iter_messages(log_time_order=True):
-            try:
-                name, segment, kind = keys.parse_segment_key(channel.topic)
-            except ClarkeError:
-                continue
-            if name != robot.name:
-                continue
-            if segment >= len(robot.segments):
-                rejected["segment"] = rejected.get("segment", 0) + 1
-                continue
-            try:
-                msg = schema.decode(kind, message.data, joints=robot.segments[segment].n if kind == "measured" else None)
-            except SchemaError as exc:
-                rejected[exc.reason] = rejected.get(exc.reason, 0) + 1
-                continue
-            rows.setdefault((segment, kind), []).append(msg)
+    for topic, message in content.messages:
+        try:
+            name, segment, kind = keys.parse_segment_key(topic)
+        except ClarkeError:
+            continue
+        if name != robot.name:
+            continue
+        if segment >= len(robot.segments):
+            rejected["segment"] = rejected.get("segment", 0) + 1
+            continue
+        try:
+            msg = schema.decode(kind, message.data, joints=robot.segments[segment].n if kind == "measured" else None)
+        except SchemaError as exc:
+            rejected[exc.reason] = rejected.get(exc.reason, 0) + 1
+            continue
+        rows.setdefault((segment, kind), []).append(msg)
     streams = {}
     for key, msgs in rows.items():
         names = sorted({k for m in msgs for k in m} - {"v", "seq", "stamp"})
         streams[key] = Stream(np.array([m["stamp"] for m in msgs], dtype=np.int64),
                               {n: _column(msgs, n) for n in names})
-    return Recording(robot, run_info, streams, rejected)
+    return Recording(robot, run_info, streams, rejected, truncated=content.truncated,
+                     recovered=len(content.messages), problem=content.problem)
 
 
 def _column(msgs: list[dict], name: str) -> np.ndarray:
@@ -189,3 +479,88 @@ def _column(msgs: list[dict], name: str) -> np.ndarray:
         return np.array(present, dtype=np.float64)
     shape = np.shape(present[0])
     return np.array([m[name] if name in m else np.full(shape, np.nan) for m in msgs], dtype=np.float64)
+
+
+@dataclass
+class Recovery:
+    """What :func:`recover_recording` found and wrote."""
+
+    messages: int
+    channels: int
+    metadata: int
+    complete: bool           # the input was a complete MCAP file
+    problem: str             # where and why the input's intact part ends ('' when complete)
+    intact_bytes: int
+    size: int
+
+
+def recover_recording(src: str | Path, dst: str | Path) -> Recovery:
+    """Rewrite the intact part of an MCAP recording as a complete, indexed file with a summary.
+
+    Reads ``src`` as a stream of records (:class:`IntactRecords`, whether or not it has a
+    summary) and writes every header, metadata, schema, channel, message and attachment record
+    of its intact part to ``dst``, in file order, with chunk and message indexes, statistics and
+    the summary. Channel and schema ids are renumbered in order of appearance. ``dst`` is
+    written next to itself as ``<dst>.part`` and renamed when complete, so it never holds a
+    half-written file.
+
+    Raises
+    ------
+    ClarkeError
+        ``src`` is missing, empty, not MCAP, the same file as ``dst``, or its intact part has no
+        valid ``clarke.robot`` metadata record.
+    """
+    src, dst = Path(src), Path(dst)
+    if not src.is_file():
+        raise ClarkeError(f"no such recording: {src}")
+    if dst.exists() and dst.resolve() == src.resolve():
+        raise ClarkeError(f"--out {dst} is the input file: write the recovered recording elsewhere")
+    part = dst.with_name(dst.name + ".part")
+    size = src.stat().st_size
+    try:
+        with open(src, "rb") as f, open(part, "wb") as out:
+            check_mcap_start(f, src, size)
+            records = IntactRecords(f, size)
+            writer = None
+            schema_ids: dict[int, int] = {}
+            channel_ids: dict[int, int] = {}
+            metadata: list[Metadata] = []
+            messages = 0
+            in_summary = False
+            for record in records:
+                if isinstance(record, Header):
+                    if writer is None:
+                        writer = Writer(out)
+                        writer.start(profile=record.profile, library=record.library)
+                    continue
+                if writer is None:      # every MCAP file starts with its header
+                    records.problem = f"the first record is a {type(record).__name__}, not a header"
+                    break
+                if isinstance(record, DataEnd):
+                    in_summary = True   # read on to the footer, but the summary is written anew
+                if in_summary:
+                    continue
+                if isinstance(record, Metadata):
+                    writer.add_metadata(record.name, record.metadata)
+                    metadata.append(record)
+                elif isinstance(record, Schema) and record.id not in schema_ids:
+                    schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
+                elif isinstance(record, Channel) and record.id not in channel_ids:
+                    channel_ids[record.id] = writer.register_channel(
+                        record.topic, record.message_encoding, schema_ids.get(record.schema_id, 0), record.metadata)
+                elif isinstance(record, Message):
+                    writer.add_message(channel_ids[record.channel_id], record.log_time, record.data,
+                                       record.publish_time, record.sequence)
+                    messages += 1
+                elif isinstance(record, Attachment):
+                    writer.add_attachment(record.create_time, record.log_time, record.name, record.media_type,
+                                          record.data)
+            content = _Content(metadata, [], truncated=not records.complete,
+                               problem=records.problem if not records.complete else "")
+            _robot_of(metadata, src, content)
+            writer.finish()
+        part.replace(dst)
+    finally:
+        part.unlink(missing_ok=True)
+    return Recovery(messages=messages, channels=len(channel_ids), metadata=len(metadata),
+                    complete=records.complete, problem=records.problem, intact_bytes=records.intact_bytes, size=size)
