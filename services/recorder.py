@@ -1,9 +1,18 @@
 """Recorder service: every ``clarke/<robot>/**`` message into an MCAP file (docs/protocol.md).
 
 Topics are the keys, data the payloads as received, log time the message's ``stamp`` when it
-has a valid one (else the receive time). The file gets the robot description as metadata,
-so ``clarke plot`` can draw it. Samples wait in a ring buffer drained every 20 ms on the main
-thread; the file is finalized on SIGINT/SIGTERM.
+has a valid one (else the receive time). The robot description is the file's first metadata
+record, so ``clarke plot`` can draw it. Samples wait in a ring buffer drained every 20 ms on
+the main thread.
+
+Crash safety: the header and the metadata are on disk before the first message, and the
+messages go into chunks that close after at most ``CHUNK_AGE_S`` of wall-clock time, 0.5 s
+of log time or 1 MiB (:class:`offline.recording.McapRecorder`), each flushed to the file
+when it closes. A recorder killed at any moment (kill -9) leaves a file whose every message
+received more than about ``CHUNK_AGE_S`` + 20 ms before the kill is intact: ``clarke plot``
+reads it as it is, ``clarke recover`` rewrites it as a complete file. The flush is not an
+fsync: a power loss can still lose what the operating system had not yet written. On
+SIGINT/SIGTERM the file is finished with its summary and indexes.
 """
 
 from __future__ import annotations
@@ -15,10 +24,14 @@ import msgpack
 import zenoh
 
 from common.config import Settings
+from common.errors import ClarkeError
 from common.robot import RobotConfig
 from offline.recording import McapRecorder
 
 from .runtime import Service
+
+DRAIN_PERIOD_S = 0.02
+CHUNK_AGE_S = 0.5       # the open chunk closes once its first message is this old (wall clock)
 
 
 def _stamp(payload: bytes) -> int | None:
@@ -30,11 +43,17 @@ def _stamp(payload: bytes) -> int | None:
     return stamp if isinstance(stamp, int) and not isinstance(stamp, bool) and stamp >= 0 else None
 
 
+def _open_recorder(path: Path, robot: RobotConfig) -> McapRecorder:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return McapRecorder(path, robot, {"source": "clarke run recorder", "loop": "closed"})
+    except OSError as exc:
+        raise ClarkeError(f"recorder_path {str(path)!r} cannot be written: {exc.strerror or exc}") from None
+
+
 def main(robot: RobotConfig, settings: Settings) -> int:
     path = Path(settings.recorder_path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with Service("recorder", robot, settings, []) as svc, \
-            McapRecorder(path, robot, {"source": "clarke run recorder", "loop": "closed"}) as rec:
+    with _open_recorder(path, robot) as rec, Service("recorder", robot, settings, []) as svc:
         sub = svc.subscribe_raw(f"clarke/{robot.name}/**", zenoh.handlers.RingChannel(65536))
         svc.declare_alive()
         svc.log.info("recording clarke/%s/** to %s", robot.name, path)
@@ -44,9 +63,11 @@ def main(robot: RobotConfig, settings: Settings) -> int:
                 payload = sample.payload.to_bytes()
                 stamp = _stamp(payload)
                 rec.write(str(sample.key_expr), stamp if stamp is not None else time.time_ns(), payload)
+            rec.end_chunk_older_than(CHUNK_AGE_S)
             svc.stats.detail["messages_written"] = rec.count
-        while not svc.stop.wait(0.02):
+            svc.stats.detail["chunks_written"] = rec.chunks
+        while not svc.stop.wait(DRAIN_PERIOD_S):
             drain()
         drain()
-        svc.log.info("recorder: %d messages written to %s", rec.count, path)
+        svc.log.info("recorder: %d messages in %d chunks written to %s", rec.count, rec.chunks, path)
     return 0
