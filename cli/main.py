@@ -50,6 +50,10 @@ def cmd_plot(args) -> int:
 
     closed = read_recording(args.recording)
     open_loop = read_recording(args.open_loop) if args.open_loop else None
+    for path, rec in ((args.recording, closed), (args.open_loop, open_loop)):
+        if rec is not None and rec.truncated:
+            _out(f"recording {path} is truncated: recovered {rec.recovered} messages ({rec.problem}); "
+                 "drawing what it holds")
     out = Path(args.out)
     paths = figures.draw_all(closed, out, open_loop=open_loop)
     summary = summarize(closed, open_loop)
@@ -58,6 +62,17 @@ def cmd_plot(args) -> int:
         _out(f"skipped malformed messages: {closed.rejected}")
     _out(format_table(summary))
     _out("wrote " + ", ".join(str(p) for p in paths + [out / "summary.json"]))
+    return 0
+
+
+def cmd_recover(args) -> int:
+    from offline.recording import recover_recording
+
+    r = recover_recording(args.recording, args.out)
+    state = "was complete" if r.complete else f"is truncated: {r.problem}; {r.intact_bytes} of {r.size} bytes intact"
+    _out(f"recording {args.recording} {state}")
+    _out(f"recovered {r.messages} messages on {r.channels} channels and {r.metadata} metadata records; "
+         f"wrote {args.out} (complete, indexed)")
     return 0
 
 
@@ -221,6 +236,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="output folder (created)")
     s.add_argument("--open-loop", default=None, help="open-loop recording of the same motion, for Fig. 9")
     s.set_defaults(func=cmd_plot)
+
+    s = sub.add_parser("recover", help="rewrite a truncated recording (recorder killed) as a complete MCAP file")
+    s.add_argument("recording", help="MCAP recording, complete or cut short")
+    s.add_argument("--out", required=True, help="MCAP file to write (complete, with summary and indexes)")
+    s.set_defaults(func=cmd_recover)
 
     s = sub.add_parser("bench", help="print the speed of the math and of the simulation")
     s.add_argument("--quick", action="store_true", help="fewer repetitions")
