@@ -126,12 +126,27 @@ def _number(section: str, name: str, value, minimum: float | None = None, strict
         raise ConfigError(f"{section}.{name} must be {'>' if strict else '>='} {minimum}, got {value!r}")
 
 
+#: Upper bounds of framework parameters and the reason for each (a larger value is a typo or a
+#: unit mistake: ``phi_max_rad = 100`` was once taken as given).
+FRAMEWORK_MAXIMA = {"phi_max_rad": (2.0 * math.pi, "a segment bends at most one full turn"),
+                    "theta_max_rad": (math.pi, "pi already covers every bending plane"),
+                    "sample_time_s": (1.0, "a control loop slower than 1 Hz is not meant")}
+#: Shortest sample time [s]: nothing in the chain runs faster than 10 kHz.
+MIN_SAMPLE_TIME_S = 1e-4
+
+
 def _check_framework(fw: FrameworkParams) -> None:
     for name in ("phi_max_rad", "v_max_m_s", "a_max_m_s2", "sample_time_s"):
         _number("framework", name, getattr(fw, name), 0.0)
     for name in ("theta_max_rad", "t_user_s", "k_d_s"):
         _number("framework", name, getattr(fw, name), 0.0, strict=False)
     _number("framework", "k_p", fw.k_p)
+    for name, (maximum, reason) in FRAMEWORK_MAXIMA.items():
+        if getattr(fw, name) > maximum:
+            raise ConfigError(f"framework.{name} must be <= {maximum:.6g} ({reason}), got {getattr(fw, name)!r}")
+    if fw.sample_time_s < MIN_SAMPLE_TIME_S:
+        raise ConfigError(f"framework.sample_time_s must be >= {MIN_SAMPLE_TIME_S:g} (10 kHz), "
+                          f"got {fw.sample_time_s!r}")
     if fw.trajectory_mode not in MODES:
         raise ConfigError(f"framework.trajectory_mode must be one of {MODES}, got {fw.trajectory_mode!r}")
 
@@ -158,7 +173,13 @@ def robot_from_dict(data: dict, source: str = "robot file") -> RobotConfig:
     unknown = set(data) - {"robot", "framework", "plant", "segments", "zenoh", "services"}
     if unknown:
         raise ConfigError(f"{source}: unknown section(s) {sorted(unknown)}")
-    name = data.get("robot", {}).get("name", "demo")
+    table = data.get("robot", {})
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: [robot] must be a table (name = \"...\"), got {table!r:.80}")
+    unknown = set(table) - {"name"}
+    if unknown:
+        raise ConfigError(f"{source}: unknown key(s) in [robot]: {sorted(unknown)}; known: ['name']")
+    name = table.get("name", "demo")
     if not isinstance(name, str) or not name or any(c in name for c in "/*?$# "):
         raise ConfigError(f"{source}: robot.name must be a non-empty key chunk without / * ? $ # or space, got {name!r}")
     fw = _section(data, "framework", FrameworkParams, source)
@@ -168,6 +189,9 @@ def robot_from_dict(data: dict, source: str = "robot file") -> RobotConfig:
     raw_segments = data.get("segments")
     if not raw_segments:
         raise ConfigError(f"{source}: at least one [[segments]] table is required")
+    if not isinstance(raw_segments, list) or not all(isinstance(seg, dict) for seg in raw_segments):
+        raise ConfigError(f"{source}: segments must be an array of tables ([[segments]] per segment), "
+                          f"got {raw_segments!r:.80}")
     segs = []
     for i, seg in enumerate(raw_segments):
         unknown = set(seg) - {"n", "length_m", "distance_m", "psi_rad"}
