@@ -27,6 +27,7 @@ from common.config import Settings
 from common.errors import ClarkeError
 from common.robot import load_robot
 from common.simulation import plan_demo_motion, simulate
+from robot_bridge.can_protocol import check_robot_fits_protocol
 
 from services.goto import goto
 
@@ -92,9 +93,10 @@ def _wait_services(robot, settings, names: list[str], timeout: float, procs: _Pr
 def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_file: str | None = None,
              settle_s: float = 2.0, can_interface: str = "virtual", can_channel: str = "vcan0",
              progress=print) -> dict:
+    robot = load_robot(robot_file)
+    check_robot_fits_protocol(robot)   # before any process starts: the bridge would refuse it
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    robot = load_robot(robot_file)
     fw = robot.framework
     mode = mode or fw.trajectory_mode
     motion = plan_demo_motion(robot, seed, mode)

@@ -899,3 +899,44 @@ def acceptance_filter(kinds: tuple[int, ...], robot_id: int | None = None) -> li
             rid = _int("robot_id", robot_id, 0, MAX_ROBOT_ID)
             out.append(((rid << 16) | (kind << 8), 0x1FFFFF00, True))
     return out
+
+
+def check_robot_fits_protocol(robot: RobotConfig) -> None:
+    """Raise :class:`~common.errors.ConfigError` unless the frames can carry ``robot`` over its whole workspace.
+
+    Two limits of the protocol, checked before a bridge, simulated bus or DBC is made:
+
+    - the ids address at most :data:`MAX_SEGMENTS` segments of at most :data:`MAX_JOINTS`
+      joints (:func:`check_robot_fits`);
+    - a joint value is an int16 at :data:`LSB_M` per LSB, :math:`|\\rho_i| \\le` 32.767 mm
+      (:data:`POSITION_MAX_M`). Over the workspace :math:`\\lVert\\bar\\rho\\rVert \\le d\\,
+      \\varphi_\\mathrm{max}` joint i reaches
+
+      .. math:: \\max |\\rho_i| = d_i \\, \\varphi_\\mathrm{max},
+
+      with :math:`d_i` its distance [m] (``distance_m``) and :math:`\\varphi_\\mathrm{max}`
+      the largest bending angle [rad] (``framework.phi_max_rad``); a larger value saturates
+      on the bus, so the joints no longer sum to zero.
+
+    Raises
+    ------
+    ConfigError
+        Naming the segment, the joint and the limit.
+    """
+    from common.errors import ConfigError  # appended function: the module's imports stay as they were
+
+    try:
+        check_robot_fits(robot)
+    except ValidationError as exc:
+        raise ConfigError(str(exc)) from None
+    phi_max = robot.framework.phi_max_rad
+    for seg in robot.segments:
+        for joint, distance_m in enumerate(seg.distance_m):
+            reach_m = distance_m * phi_max
+            if reach_m > POSITION_MAX_M:
+                raise ConfigError(
+                    f"segment {seg.index} joint {joint}: distance_m * phi_max_rad = {distance_m:g} m * "
+                    f"{phi_max:.4g} rad = {reach_m * 1e3:.3f} mm exceeds the CAN frames' int16 range "
+                    f"(|joint| <= {POSITION_MAX_M * 1e3:.3f} mm at 1 um/LSB): distance_m <= "
+                    f"{math.floor(POSITION_MAX_M / phi_max * 1e6 + 1e-6) / 1e3:.3f} mm or framework.phi_max_rad <= "
+                    f"{math.floor(POSITION_MAX_M / distance_m * 1e4 + 1e-6) / 1e4:.4f} rad")
