@@ -4,7 +4,7 @@ Every setting has one name; the same name appears as
 
 - a key in the ``[zenoh]`` or ``[services]`` table of the robot file (TOML),
 - an environment variable ``CLARKE_<NAME>`` (upper case),
-- a command-line flag ``--<name>`` with dashes (``--measured-timeout-s``).
+- on the command line ``--set NAME=VALUE``, or a flag of its own for a few (:data:`FLAGS`).
 
 Lists (endpoints) are TOML arrays, comma-separated in the environment, and repeated or
 comma-separated on the command line. ``robot_file`` itself comes from the command line or
@@ -15,10 +15,20 @@ listens), listen on an ephemeral loopback port so that peers can reach each othe
 multicast scouting off. Multicast scouting stays off whatever else is configured unless
 ``zenoh_multicast_scouting`` is set to true on purpose; a JSON5 file given as
 ``zenoh_config`` is loaded first and the explicit settings are applied on top.
+
+Every setting is checked before a service starts (:func:`load_service_config`): numbers
+finite and within a sane range (:data:`FLOAT_RANGES`, :data:`INT_RANGES`), words among their
+choices, Zenoh endpoints well formed, and the settings that depend on the robot against it
+(:func:`check_settings_for_robot`). A :class:`~common.errors.ConfigError` names the setting and
+where its value came from, e.g. ``max_age_s (CLARKE_MAX_AGE_S) must be a finite number in
+(0, 60], got inf``; the ranges and their reasons are tabulated in docs/services.md.
 """
 
 from __future__ import annotations
 
+import difflib
+import logging
+import math
 import os
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -88,8 +98,46 @@ class Settings:
 _SECTIONS = {"zenoh": {"zenoh_mode", "zenoh_connect", "zenoh_listen", "zenoh_config", "zenoh_multicast_scouting"}}
 _SECTIONS["services"] = {f.name for f in fields(Settings)} - _SECTIONS["zenoh"] - {"robot_file", "robot"}
 
+#: Settings with a flag of their own; every other one is ``--set NAME=VALUE``.
+FLAGS = {"robot_file": "--robot-file", "robot": "--robot", "segments": "--segments", "zenoh_mode": "--zenoh-mode",
+         "zenoh_connect": "--connect", "zenoh_listen": "--listen", "zenoh_config": "--zenoh-config"}
 
-def parse_segments(spec: str, count: int) -> list[int]:
+#: Zenoh 1.x link protocols, and whether their address ends in ``:<port>``.
+ZENOH_PROTOCOLS = {"tcp": True, "udp": True, "tls": True, "quic": True, "ws": True,
+                   "unixsock-stream": False, "unixpipe": False, "serial": False, "vsock": False}
+
+#: Sane ranges ``(low, high, low_excluded)`` of the float settings. An upper bound is where a
+#: larger value breaks something (a threading wait overflows, a delay queue grows without
+#: bound) or cannot be meant (a watchdog of minutes); docs/services.md gives each reason.
+FLOAT_RANGES = {
+    "sample_time_s": (1e-4, 1.0, False),
+    "measured_timeout_s": (0.0, 60.0, True),
+    "desired_timeout_s": (0.0, 60.0, True),
+    "command_timeout_s": (0.0, 60.0, True),
+    "max_age_s": (0.0, 60.0, True),
+    "max_future_s": (0.0, 60.0, True),
+    "stats_period_s": (0.01, 3600.0, False),
+    "planner_dwell_s": (0.0, 3600.0, False),
+    "planner_lead_s": (0.0, 10.0, False),
+    "encoder_distance_m": (0.0, 1.0, True),
+    "heartbeat_period_s": (1e-3, 10.0, False),
+    "rate_limit_factor": (0.0, 1000.0, True),
+    "sim_step_s": (1e-4, 1.0, False),
+    "sim_feedback_period_s": (1e-4, 10.0, False),
+    "sim_drop_prob": (0.0, 1.0, False),
+    "sim_corrupt_prob": (0.0, 1.0, False),
+    "sim_delay_s": (0.0, 1.0, False),
+}
+#: Ranges ``(low, high)`` of the integer settings (``None``: unbounded).
+INT_RANGES = {"planner_seed": (0, None), "plant_seed": (0, None), "encoder_n": (3, 256),
+              "can_robot_id": (-1, 255), "realtime_priority": (0, 99)}
+#: Settings that take one of a few words.
+CHOICES = {"zenoh_mode": ZENOH_MODES, "planner_source": ("command", "sampler"), "encoder_target": ("goal", "desired"),
+           "can_interface": ("virtual", "socketcan")}
+
+
+def parse_segments(spec: str, count: int, name: str = "segments") -> list[int]:
+    """Segment indices of ``spec`` ("all", "2", "0-3", "0,2-3") for a robot of ``count`` segments; ``name`` labels errors."""
     spec = str(spec).strip()
     if spec == "all":
         return list(range(count))
@@ -102,14 +150,60 @@ def parse_segments(spec: str, count: int) -> list[int]:
                 raise ValueError
             out.extend(range(a, b + 1))
     except ValueError:
-        raise ConfigError(f"segments must look like 'all', '2', '0-3' or '0,2-3', got {spec!r}") from None
+        raise ConfigError(f"{name} must look like 'all', '2', '0-3' or '0,2-3', got {spec!r}") from None
     bad = [s for s in out if not 0 <= s < count]
     if bad:
-        raise ConfigError(f"segments {bad} do not exist: the robot has segments 0..{count - 1}")
+        raise ConfigError(f"{name}: segments {bad} do not exist: the robot has segments 0..{count - 1}")
     return sorted(set(out))
 
 
-def _convert(name: str, value: Any, source: str):
+def parse_nodes(spec: str) -> set[tuple[int, int]]:
+    """The nodes of ``"seg:joint,..."`` (``sim_silence``) as ``{(segment, joint)}``; ``""`` is none."""
+    out = set()
+    for part in str(spec).split(","):
+        if not part.strip():
+            continue
+        seg, sep, joint = part.strip().partition(":")
+        if not (sep and seg.strip().isdigit() and joint.strip().isdigit()):
+            raise ValueError(f"{part.strip()!r} is not segment:joint")
+        out.add((int(seg), int(joint)))
+    return out
+
+
+def check_endpoint(endpoint: str, listen: bool = False) -> None:
+    """Raise ValueError unless ``endpoint`` is ``<protocol>/<address>[?<metadata>][#<config>]``.
+
+    The protocol must be one of :data:`ZENOH_PROTOCOLS`; where it has ports the address is
+    ``<host>:<port>`` (IPv6 hosts in brackets) with a port in 1..65535, or 0 (any free port)
+    for a listen endpoint.
+    """
+    protocol, sep, rest = endpoint.partition("/")
+    address = rest.split("?", 1)[0].split("#", 1)[0]
+    if not (sep and protocol and address):
+        raise ValueError(f"endpoint {endpoint!r} must look like <protocol>/<address>, e.g. {DEFAULT_ROUTER_ENDPOINT}")
+    if protocol not in ZENOH_PROTOCOLS:
+        raise ValueError(f"endpoint {endpoint!r}: unknown protocol {protocol!r}; known: {', '.join(ZENOH_PROTOCOLS)}")
+    if not ZENOH_PROTOCOLS[protocol]:
+        return
+    host, colon, port = address.rpartition(":")
+    low = 0 if listen else 1
+    if not (colon and host and port.isdigit() and low <= int(port) <= 65535):
+        raise ValueError(f"endpoint {endpoint!r} needs <host>:<port> with a port in {low}..65535")
+    if ":" in host and not (host.startswith("[") and host.endswith("]")):
+        raise ValueError(f"endpoint {endpoint!r}: an IPv6 host goes in brackets, e.g. {protocol}/[::1]:{port}")
+
+
+class _Labels:
+    """``name (where it came from)`` for error messages: the flag, variable or file key that set it."""
+
+    def __init__(self, origins: dict[str, str] | None = None):
+        self.origins = origins or {}
+
+    def __call__(self, name: str) -> str:
+        return f"{name} ({self.origins.get(name, 'default')})"
+
+
+def _convert(name: str, value: Any, label: str):
     f = Settings.__dataclass_fields__[name]
     kind = f.type if isinstance(f.type, str) else str(f.type)
     try:
@@ -118,6 +212,8 @@ def _convert(name: str, value: Any, source: str):
             return tuple(str(x).strip() for x in items if str(x).strip())
         if "tuple[float" in kind:
             items = value.split(",") if isinstance(value, str) else list(value)
+            if any(isinstance(x, bool) for x in items):
+                raise ValueError(value)
             return tuple(float(x) for x in items if str(x).strip())
         if kind == "bool":
             if isinstance(value, bool):
@@ -128,48 +224,136 @@ def _convert(name: str, value: Any, source: str):
                 return False
             raise ValueError(value)
         if kind == "int":
-            if isinstance(value, bool):
+            if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
                 raise ValueError(value)
             return int(value)
         if "float" in kind:
             if isinstance(value, bool):
                 raise ValueError(value)
             return None if value is None else float(value)
+        if isinstance(value, (dict, list)):
+            raise ValueError(value)
         return None if value is None else str(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{source}: {name} has the wrong type for {kind}: {value!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        what = {"bool": "true or false (also 1/0, yes/no, on/off)", "int": "an integer"}.get(
+            kind, "numbers separated by commas" if "tuple[float" in kind else "a number" if "float" in kind
+            else "a list of strings" if "tuple[str" in kind else "a string")
+        raise ConfigError(f"{label} must be {what}, got {value!r:.200}") from None
 
 
-def _check(s: Settings) -> Settings:
-    if s.zenoh_mode not in ZENOH_MODES:
-        raise ConfigError(f"zenoh_mode must be one of {ZENOH_MODES}, got {s.zenoh_mode!r}")
-    for name in ("measured_timeout_s", "desired_timeout_s", "max_age_s", "stats_period_s", "max_future_s"):
-        if not getattr(s, name) > 0:
-            raise ConfigError(f"{name} must be > 0, got {getattr(s, name)!r}")
-    if s.sample_time_s is not None and not s.sample_time_s > 0:
-        raise ConfigError(f"sample_time_s must be > 0, got {s.sample_time_s!r}")
-    if s.planner_source not in ("command", "sampler"):
-        raise ConfigError(f"planner_source must be 'command' or 'sampler', got {s.planner_source!r}")
-    if s.can_interface not in ("virtual", "socketcan"):
-        raise ConfigError(f"can_interface must be 'virtual' or 'socketcan', got {s.can_interface!r}")
-    if not -1 <= s.can_robot_id <= 255:
-        raise ConfigError(f"can_robot_id must be -1 (11-bit ids) or 0..255, got {s.can_robot_id!r}")
-    for name in ("command_timeout_s", "heartbeat_period_s", "rate_limit_factor", "sim_step_s"):
-        if not getattr(s, name) > 0:
-            raise ConfigError(f"{name} must be > 0, got {getattr(s, name)!r}")
-    for name in ("sim_drop_prob", "sim_corrupt_prob"):
-        if not 0.0 <= getattr(s, name) <= 1.0:
-            raise ConfigError(f"{name} must be in [0, 1], got {getattr(s, name)!r}")
-    if not 0 <= s.realtime_priority <= 99:
-        raise ConfigError(f"realtime_priority must be in 0..99 (0 = off), got {s.realtime_priority!r}")
-    if s.encoder_target not in ("goal", "desired"):
-        raise ConfigError(f"encoder_target must be 'goal' or 'desired', got {s.encoder_target!r}")
+def _interval(low, high, low_excluded: bool) -> str:
+    if high is None:
+        return f"{'>' if low_excluded else '>='} {low:g}"
+    return f"in {'(' if low_excluded else '['}{low:g}, {high:g}]"
+
+
+def _check(s: Settings, label=None) -> Settings:
+    """Every setting in its sane range; errors name the setting and where it came from."""
+    label = label or _Labels()
+    for name, (low, high, low_excluded) in FLOAT_RANGES.items():
+        value = getattr(s, name)
+        if value is None and name in ("sample_time_s", "sim_feedback_period_s"):
+            continue                                    # default: the robot file's sample time
+        if not (math.isfinite(value) and (value > low if low_excluded else value >= low) and value <= high):
+            raise ConfigError(f"{label(name)} must be a finite number {_interval(low, high, low_excluded)}, "
+                              f"got {value!r}")
+    for f in fields(Settings):                          # any other number: at least finite
+        value = getattr(s, f.name)
+        if f.name not in FLOAT_RANGES and isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"{label(f.name)} must be a finite number, got {value!r}")
+    for name, (low, high) in INT_RANGES.items():
+        value = getattr(s, name)
+        if value < low or (high is not None and value > high):
+            raise ConfigError(f"{label(name)} must be an integer {_interval(low, high, False)}, got {value!r}")
+    for name, words in CHOICES.items():
+        if getattr(s, name) not in words:
+            raise ConfigError(f"{label(name)} must be one of {', '.join(words)}, got {getattr(s, name)!r}")
+    levels = [n for n in logging.getLevelNamesMapping() if n not in ("WARN", "FATAL", "NOTSET")]
+    if s.log_level.upper() not in logging.getLevelNamesMapping():
+        raise ConfigError(f"{label('log_level')} must be one of {', '.join(levels)} (any case), got {s.log_level!r}")
+    for name in ("zenoh_connect", "zenoh_listen"):
+        for endpoint in getattr(s, name):
+            try:
+                check_endpoint(endpoint, listen=name == "zenoh_listen")
+            except ValueError as exc:
+                raise ConfigError(f"{label(name)}: {exc}") from None
+    if s.zenoh_config and not Path(s.zenoh_config).is_file():
+        raise ConfigError(f"{label('zenoh_config')}: no such file {s.zenoh_config!r}")
+    try:
+        parse_nodes(s.sim_silence)
+    except ValueError as exc:
+        raise ConfigError(f"{label('sim_silence')} must be 'segment:joint,...' (e.g. '0:1,2:4'), "
+                          f"got {s.sim_silence!r}: {exc}") from None
+    for name in ("encoder_source", "can_channel"):
+        value = getattr(s, name)
+        if not value or any(c in value for c in "/*?$# \t"):
+            raise ConfigError(f"{label(name)} must be a non-empty name without / * ? $ # or space, got {value!r}")
+    if s.encoder_psi_rad and len(s.encoder_psi_rad) != s.encoder_n:
+        raise ConfigError(f"{label('encoder_psi_rad')} must list encoder_n = {s.encoder_n} angles, "
+                          f"got {len(s.encoder_psi_rad)}")
+    for name in ("encoder_psi_rad", "sim_start_clarke_m"):
+        if not all(math.isfinite(x) for x in getattr(s, name)):
+            raise ConfigError(f"{label(name)} must be finite numbers, got {getattr(s, name)!r}")
     return s
+
+
+def check_settings_for_robot(s: Settings, robot, label=None) -> None:
+    """The settings that depend on the robot: segments, simulated start, silenced nodes, simulation step.
+
+    - ``segments`` names existing segments;
+    - ``sim_start_clarke_m`` holds ``re, im`` for every segment of the robot, each inside the
+      workspace :math:`\\lVert\\bar\\rho\\rVert \\le d\\,\\varphi_\\mathrm{max}` (eq. (9) with
+      the reference distance :math:`d` of the segment);
+    - ``sim_silence`` names existing nodes;
+    - ``sim_step_s`` is no longer than the feedback and heartbeat periods (a node sends at most
+      once per step).
+
+    Raises
+    ------
+    ConfigError
+        Naming the setting, the segment and the limit.
+    """
+    label = label or _Labels()
+    count = len(robot.segments)
+    parse_segments(s.segments, count, label("segments"))
+    start = s.sim_start_clarke_m
+    if start:
+        if len(start) != 2 * count:
+            raise ConfigError(f"{label('sim_start_clarke_m')} must hold re, im for each of the {count} segments "
+                              f"({2 * count} numbers), got {len(start)}")
+        phi_max = robot.framework.phi_max_rad
+        for seg in robot.segments:
+            radius_m = math.hypot(start[2 * seg.index], start[2 * seg.index + 1])
+            limit_m = seg.reference_distance_m * phi_max
+            if radius_m > limit_m * (1 + 1e-9):
+                raise ConfigError(f"{label('sim_start_clarke_m')}: segment {seg.index} starts at |rho_bar| = "
+                                  f"{radius_m * 1e3:.6g} mm, outside the workspace |rho_bar| <= d * phi_max_rad = "
+                                  f"{limit_m * 1e3:.6g} mm")
+    for seg, joint in sorted(parse_nodes(s.sim_silence)):
+        if seg >= count or joint >= robot.segments[seg].n:
+            where = f"segment {seg}" if seg >= count else f"joint {joint} of segment {seg}"
+            have = f"{count} segments" if seg >= count else f"{robot.segments[seg].n} joints"
+            raise ConfigError(f"{label('sim_silence')}: there is no {where} (the robot has {have})")
+    feedback_s = s.sim_feedback_period_s or s.sample_time_s or robot.framework.sample_time_s
+    for name, period_s in (("sim_feedback_period_s", feedback_s), ("heartbeat_period_s", s.heartbeat_period_s)):
+        if s.sim_step_s > period_s * (1 + 1e-9):
+            raise ConfigError(f"{label('sim_step_s')} = {s.sim_step_s!r} must not exceed the "
+                              f"{name.removeprefix('sim_').removesuffix('_s').replace('_', ' ')} of {period_s!r} s")
+
+
+def _did_you_mean(name: str, known) -> str:
+    close = difflib.get_close_matches(name, list(known), n=3)
+    return f"; did you mean {' or '.join(map(repr, close))}?" if close else "; the settings are listed in docs/services.md"
 
 
 def file_settings(data: dict, source: str) -> dict[str, Any]:
     """Settings from the ``[zenoh]`` and ``[services]`` tables of a parsed robot file."""
+    return _file_layer(data, source)[0]
+
+
+def _file_layer(data: dict, source: str) -> tuple[dict[str, Any], dict[str, str]]:
     out: dict[str, Any] = {}
+    origins: dict[str, str] = {}
     for section, names in _SECTIONS.items():
         table = data.get(section, {})
         if not isinstance(table, dict):
@@ -177,10 +361,11 @@ def file_settings(data: dict, source: str) -> dict[str, Any]:
         for key, value in table.items():
             name = key if key in names else f"zenoh_{key}" if section == "zenoh" else key
             if name not in names:
-                raise ConfigError(f"{source}: unknown key {key!r} in [{section}]; known: "
-                                  f"{sorted(n.removeprefix('zenoh_') if section == 'zenoh' else n for n in names)}")
-            out[name] = _convert(name, value, f"{source} [{section}]")
-    return out
+                known = sorted(n.removeprefix("zenoh_") if section == "zenoh" else n for n in names)
+                raise ConfigError(f"{source}: unknown key {key!r} in [{section}]{_did_you_mean(key, known)}")
+            origins[name] = f"{source} [{section}] {key}"
+            out[name] = _convert(name, value, f"{name} ({origins[name]})")
+    return out, origins
 
 
 def env_settings(environ=None) -> dict[str, Any]:
@@ -190,7 +375,7 @@ def env_settings(environ=None) -> dict[str, Any]:
     for f in fields(Settings):
         var = f"CLARKE_{f.name.upper()}"
         if var in environ and environ[var] != "":
-            out[f.name] = _convert(f.name, environ[var], f"environment {var}")
+            out[f.name] = _convert(f.name, environ[var], f"{f.name} ({var})")
     return out
 
 
@@ -209,7 +394,17 @@ def load_settings(cli: dict[str, Any] | None = None, environ=None) -> tuple[Sett
     settings : Settings
     robot_data : dict
         The parsed robot file (``{}`` for the shipped default), for :func:`common.robot.robot_from_dict`.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the setting and where it came from (flag, variable or file key).
     """
+    settings, data, _ = _load(cli, environ)
+    return settings, data
+
+
+def _load(cli, environ) -> tuple[Settings, dict, _Labels]:
     import tomllib
 
     cli = {k: v for k, v in (cli or {}).items() if v is not None}
@@ -217,35 +412,58 @@ def load_settings(cli: dict[str, Any] | None = None, environ=None) -> tuple[Sett
     robot_file = cli.get("robot_file", env.get("robot_file"))
     data: dict = {}
     from_file: dict[str, Any] = {}
+    origins: dict[str, str] = {}
     if robot_file:
         try:
             data = tomllib.loads(Path(robot_file).read_text())
         except OSError as exc:
             raise ConfigError(f"cannot read robot file {robot_file}: {exc.strerror}") from None
-        except tomllib.TOMLDecodeError as exc:
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise ConfigError(f"{robot_file}: not valid TOML: {exc}") from None
-        from_file = file_settings(data, robot_file)
+        from_file, origins = _file_layer(data, robot_file)
+    origins.update({name: f"CLARKE_{name.upper()}" for name in env})
+    for name in cli:
+        if name not in Settings.__dataclass_fields__:
+            raise ConfigError(f"command line: unknown setting {name!r}{_did_you_mean(name, Settings.__dataclass_fields__)}")
+        origins[name] = FLAGS.get(name, f"--set {name}")
+    label = _Labels(origins)
     merged: dict[str, Any] = {}
-    for layer, source in ((from_file, "file"), (env, "environment"), (cli, "command line")):
+    for layer in (from_file, env, cli):
         for name, value in layer.items():
-            if name not in Settings.__dataclass_fields__:
-                raise ConfigError(f"{source}: unknown setting {name!r}")
-            merged[name] = _convert(name, value, source)
-    return _check(Settings(**merged)), data
+            merged[name] = _convert(name, value, label(name))
+    return _check(Settings(**merged), label), data, label
 
 
 def load_service_config(cli: dict[str, Any] | None = None, environ=None):
-    """Settings and the robot they name: ``(settings, robot)``; the robot name may be overridden."""
+    """Settings and the robot they name: ``(settings, robot)``; the robot name may be overridden.
+
+    Everything is checked before it is returned: each setting's range
+    (:data:`FLOAT_RANGES`, ...), the robot file as a whole, and the settings that depend on the
+    robot (:func:`check_settings_for_robot`).
+    """
     from dataclasses import replace
 
     from .robot import load_robot, robot_from_dict
 
-    settings, data = load_settings(cli, environ)
-    robot = robot_from_dict(data, settings.robot_file) if data else load_robot(None)
+    settings, data, label = _load(cli, environ)
+    robot = robot_from_dict(data, settings.robot_file) if settings.robot_file else load_robot(None)
     if settings.robot:
         from .keys import _chunk
         try:
             robot = replace(robot, name=_chunk("robot", settings.robot))
         except ValueError as exc:
-            raise ConfigError(str(exc)) from None
+            raise ConfigError(f"{label('robot')} must be a non-empty key chunk without / * ? $ # or space, "
+                              f"got {settings.robot!r}") from None
+    check_settings_for_robot(settings, robot, label)
     return settings, robot
+
+
+def setting_origin(name: str, cli: dict[str, Any] | None = None, environ=None) -> str:
+    """``name (flag, variable or "robot file or default")``: where a setting's value came from, for messages."""
+    environ = os.environ if environ is None else environ
+    if (cli or {}).get(name) is not None:
+        return f"{name} ({FLAGS.get(name, f'--set {name}')})"
+    var = f"CLARKE_{name.upper()}"
+    if environ.get(var):
+        return f"{name} ({var})"
+    return f"{name} (robot file [services] or default)"
