@@ -267,3 +267,273 @@ def test_robot_config_defaults_are_table_i():
     robot = RobotConfig("x", (make_segment(0, 5, 0.07),))
     assert robot.framework.k_p == 10.0 and robot.framework.phi_max_rad == pytest.approx(2 * math.pi / 3)
     assert robot.plant == PlantParams(0.2, 1e-4)
+
+
+# --- everything refused before a service starts (issue 9, finding 6) ---------------------------
+
+from common.config import (Settings, check_endpoint, check_settings_for_robot, load_service_config,  # noqa: E402
+                           load_settings, parse_nodes)
+from robot_bridge.can_protocol import POSITION_MAX_M, check_robot_fits_protocol  # noqa: E402
+from services import session_errors  # noqa: E402
+
+
+@pytest.mark.parametrize("value", [5, "demo", [1, 2]])
+def test_robot_section_must_be_a_table(value):
+    """`robot = 5` (or any non-table) raises ConfigError naming [robot], not an AttributeError."""
+    data = _demo_dict()
+    data["robot"] = value
+    _raises_config_error(data, "[robot] must be a table")
+
+
+def test_unknown_key_in_robot_section_is_named():
+    """[robot] holds only name: another key raises ConfigError naming it, as in every other table."""
+    data = _demo_dict()
+    data["robot"]["colour"] = "red"
+    _raises_config_error(data, "[robot]", "colour")
+
+
+@pytest.mark.parametrize("value", [5, [1, 2], {"n": 5, "length_m": 0.07}, [{"n": 5, "length_m": 0.07}, 3]])
+def test_segments_must_be_an_array_of_tables(value):
+    """`segments = 5`, an array of numbers or a single [segments] table raise ConfigError naming segments."""
+    data = _demo_dict()
+    data["segments"] = value
+    _raises_config_error(data, "segments must be an array of tables")
+
+
+@pytest.mark.parametrize("key, value", [("phi_max_rad", 100.0), ("phi_max_rad", 2 * math.pi + 1e-6),
+                                        ("theta_max_rad", math.pi + 1e-6), ("sample_time_s", 1.5),
+                                        ("sample_time_s", 1e-5)])
+def test_framework_values_beyond_their_sane_range_are_refused(key, value):
+    """phi_max_rad > 2 pi, theta_max_rad > pi and sample_time_s outside [1e-4, 1] s raise ConfigError naming the key."""
+    data = _demo_dict()
+    data["framework"][key] = value
+    _raises_config_error(data, f"framework.{key}", repr(value))
+
+
+def test_framework_range_bounds_are_accepted():
+    """The bounds themselves are allowed: phi_max_rad = 2 pi, theta_max_rad = pi, sample_time_s = 1 s and 1e-4 s."""
+    for key, value in (("phi_max_rad", 2 * math.pi), ("theta_max_rad", math.pi), ("sample_time_s", 1.0),
+                       ("sample_time_s", 1e-4)):
+        data = _demo_dict()
+        data["framework"][key] = value
+        assert getattr(robot_from_dict(data).framework, key) == value
+
+
+def _robot_with(segment0=None, segments=None, phi_max_rad=None):
+    data = _demo_dict()
+    if segment0 is not None:
+        data["segments"][0] = segment0
+    if segments is not None:
+        data["segments"] = [copy.deepcopy(data["segments"][0]) for _ in range(segments)]
+    if phi_max_rad is not None:
+        data["framework"]["phi_max_rad"] = phi_max_rad
+    return robot_from_dict(data)
+
+
+def test_the_paper_robot_fits_the_can_protocol():
+    """Four segments of five joints at 10 mm and phi_max = 2 pi / 3: 20.9 mm reach, within the 32.767 mm of int16."""
+    check_robot_fits_protocol(paper_demo())
+
+
+@pytest.mark.parametrize("robot, fragments", [
+    (lambda: _robot_with(segment0={"n": 17, "length_m": 0.07}), ["segment 0", "16 joints", "n = 17"]),
+    (lambda: _robot_with(segments=17), ["16 segments", "got 17"]),
+    (lambda: _robot_with(segment0={"n": 5, "length_m": 0.07, "distance_m": 0.02}),
+     ["segment 0 joint 0", "distance_m", "phi_max_rad", "41.888 mm", "32.767 mm", "15.645 mm"]),
+    (lambda: _robot_with(segment0={"n": 5, "length_m": 0.07, "distance_m": [0.01, 0.01, 0.016, 0.01, 0.01]}),
+     ["segment 0 joint 2", "0.016 m"]),
+    (lambda: _robot_with(phi_max_rad=4.0), ["segment 0 joint 0", "40.000 mm", "phi_max_rad <= 3.2767 rad"]),
+], ids=["n-17", "17-segments", "distance-0.02", "one-joint-too-far", "phi_max-4"])
+def test_a_robot_the_can_frames_cannot_carry_is_refused(robot, fragments):
+    """n > 16, more than 16 segments, or a joint reach d_i * phi_max beyond int16 at 1 um raise ConfigError naming segment, joint and limit."""
+    with pytest.raises(ConfigError) as info:
+        check_robot_fits_protocol(robot())
+    for fragment in fragments:
+        assert fragment in str(info.value)
+
+
+def test_a_joint_reach_exactly_at_the_int16_limit_fits():
+    """d_i * phi_max = 32.767 mm is representable and accepted."""
+    phi_max = 2 * math.pi / 3
+    check_robot_fits_protocol(_robot_with(segment0={"n": 5, "length_m": 0.07,
+                                                    "distance_m": POSITION_MAX_M / phi_max}))
+
+
+def _env_error(environ: dict, *fragments):
+    with pytest.raises(ConfigError) as info:
+        load_service_config({}, environ)
+    message = str(info.value)
+    assert "\n" not in message
+    for fragment in fragments:
+        assert fragment in message, message
+    return message
+
+
+@pytest.mark.parametrize("var, value, fragments", [
+    ("CLARKE_MAX_AGE_S", "inf", ["max_age_s (CLARKE_MAX_AGE_S) must be a finite number in (0, 60], got inf"]),
+    ("CLARKE_SAMPLE_TIME_S", "inf", ["sample_time_s (CLARKE_SAMPLE_TIME_S)", "[0.0001, 1]"]),
+    ("CLARKE_SAMPLE_TIME_S", "1e-6", ["sample_time_s"]),
+    ("CLARKE_STATS_PERIOD_S", "1e12", ["stats_period_s", "3600"]),
+    ("CLARKE_PLANNER_LEAD_S", "-0.1", ["planner_lead_s", "[0, 10]"]),
+    ("CLARKE_SIM_DELAY_S", "-0.1", ["sim_delay_s", "[0, 1]"]),
+    ("CLARKE_SIM_DELAY_S", "1e9", ["sim_delay_s"]),
+    ("CLARKE_SIM_FEEDBACK_PERIOD_S", "-0.01", ["sim_feedback_period_s"]),
+    ("CLARKE_COMMAND_TIMEOUT_S", "61", ["command_timeout_s", "(0, 60]"]),
+    ("CLARKE_RATE_LIMIT_FACTOR", "nan", ["rate_limit_factor"]),
+    ("CLARKE_PLANT_SEED", "-3", ["plant_seed", ">= 0"]),
+    ("CLARKE_PLANNER_SEED", "2.5", ["planner_seed (CLARKE_PLANNER_SEED) must be an integer"]),
+    ("CLARKE_ENCODER_N", "2", ["encoder_n", "[3, 256]"]),
+    ("CLARKE_LOG_LEVEL", "LOUD", ["log_level", "DEBUG", "'LOUD'"]),
+    ("CLARKE_SIM_SILENCE", "abc", ["sim_silence", "segment:joint"]),
+    ("CLARKE_SIM_SILENCE", "0:-1", ["sim_silence"]),
+    ("CLARKE_ENCODER_SOURCE", "a/b", ["encoder_source"]),
+    ("CLARKE_ZENOH_MODE", "server", ["zenoh_mode", "peer, client, router"]),
+    ("CLARKE_CAN_FD", "maybe", ["can_fd (CLARKE_CAN_FD) must be true or false"]),
+])
+def test_a_bad_setting_raises_one_line_naming_it_and_its_variable(var, value, fragments):
+    """Each out-of-range, non-finite or malformed setting raises a one-line ConfigError naming the setting and CLARKE_<NAME>."""
+    _env_error({var: value}, *fragments)
+
+
+def test_the_error_names_where_the_value_came_from(tmp_path):
+    """The same bad max_age_s is reported as from the flag, the variable or the file key, whichever set it."""
+    robot_file = tmp_path / "r.toml"
+    robot_file.write_text(_paper_toml() + "\n[services]\nmax_age_s = inf\n")
+    with pytest.raises(ConfigError, match=r"max_age_s \(.*r\.toml \[services\] max_age_s\)"):
+        load_service_config({"robot_file": str(robot_file)}, {})
+    with pytest.raises(ConfigError, match=r"max_age_s \(CLARKE_MAX_AGE_S\)"):
+        load_service_config({"robot_file": str(robot_file)}, {"CLARKE_MAX_AGE_S": "-1"})
+    with pytest.raises(ConfigError, match=r"max_age_s \(--set max_age_s\)"):
+        load_service_config({"robot_file": str(robot_file), "max_age_s": "nan"}, {"CLARKE_MAX_AGE_S": "1"})
+    with pytest.raises(ConfigError, match=r"zenoh_listen \(--listen\)"):
+        load_service_config({"zenoh_listen": "tcp/127.0.0.1"}, {})
+
+
+def _paper_toml() -> str:
+    from importlib import resources
+    return resources.files("common").joinpath("data/paper_demo.toml").read_text()
+
+
+def test_good_settings_load_and_log_levels_are_case_insensitive():
+    """Valid values at their bounds load; log_level accepts any case of a logging level name."""
+    settings, robot = load_service_config({"log_level": "debug", "stats_period_s": "3600", "sim_delay_s": "1",
+                                           "planner_lead_s": "0", "zenoh_listen": "tcp/[::1]:0,udp/127.0.0.1:0"},
+                                          {"CLARKE_SIM_START_CLARKE_M": "0.02,0,0,0,0,-0.02,0,0"})
+    assert settings.log_level == "debug" and settings.stats_period_s == 3600.0
+    assert len(robot.segments) == 4
+    load_settings({"log_level": "Warning"}, {})
+
+
+@pytest.mark.parametrize("endpoint, listen", [
+    ("tcp/127.0.0.1:7447", False), ("tcp/127.0.0.1:0", True), ("udp/127.0.0.1:7447", False),
+    ("tcp/[::1]:7447", False), ("tcp/localhost:7447", False), ("tls/127.0.0.1:7447?x=1", False),
+    ("tcp/127.0.0.1:7447#iface=lo", False), ("unixsock-stream//tmp/zenoh.sock", True), ("ws/127.0.0.1:8080", False),
+])
+def test_well_formed_endpoints_pass(endpoint, listen):
+    """<protocol>/<address> with a known protocol and, where it has one, a port in range is accepted."""
+    check_endpoint(endpoint, listen=listen)
+
+
+@pytest.mark.parametrize("endpoint, listen, fragment", [
+    ("127.0.0.1:7447", False, "<protocol>/<address>"), ("bogus", False, "<protocol>/<address>"),
+    ("tcp/", False, "<protocol>/<address>"), ("foo/127.0.0.1:7447", False, "unknown protocol 'foo'"),
+    ("tcp/127.0.0.1", False, "<host>:<port>"), ("tcp/127.0.0.1:99999", False, "1..65535"),
+    ("tcp/127.0.0.1:0", False, "1..65535"), ("tcp/:7447", False, "<host>:<port>"),
+    ("tcp/127.0.0.1:0x10", True, "0..65535"), ("tcp/::1:7447", False, "brackets"),
+])
+def test_malformed_endpoints_are_refused(endpoint, listen, fragment):
+    """A missing protocol, an unknown protocol, a missing or out-of-range port (0 only to listen) raise ValueError saying which."""
+    with pytest.raises(ValueError, match=fragment.replace("[", r"\[").replace(".", r"\.")):
+        check_endpoint(endpoint, listen=listen)
+
+
+def test_parse_nodes_reads_segment_joint_pairs():
+    """sim_silence "0:1, 2:4," is {(0, 1), (2, 4)}; "" is none; a part without two integers is a ValueError."""
+    assert parse_nodes("0:1, 2:4,") == {(0, 1), (2, 4)}
+    assert parse_nodes("") == set()
+    for bad in ("abc", "0:", ":1", "0:1:2", "a:b", "0:-1"):
+        with pytest.raises(ValueError):
+            parse_nodes(bad)
+
+
+@pytest.mark.parametrize("changes, fragments", [
+    (dict(sim_start_clarke_m=(1.0, 0.0) + (0.0,) * 6), ["sim_start_clarke_m", "segment 0", "1000 mm", "20.944 mm"]),
+    (dict(sim_start_clarke_m=(0.0,) * 6 + (0.0, 0.03)), ["sim_start_clarke_m", "segment 3"]),
+    (dict(sim_start_clarke_m=(0.0,) * 6), ["sim_start_clarke_m", "4 segments (8 numbers), got 6"]),
+    (dict(sim_silence="9:0"), ["sim_silence", "no segment 9", "4 segments"]),
+    (dict(sim_silence="1:5"), ["sim_silence", "no joint 5 of segment 1", "5 joints"]),
+    (dict(segments="2-5"), ["segments", "[4, 5]"]),
+    (dict(sim_step_s=0.02), ["sim_step_s", "feedback period"]),
+    (dict(sim_step_s=0.005, heartbeat_period_s=0.002), ["sim_step_s", "heartbeat period"]),
+])
+def test_settings_that_depend_on_the_robot_are_checked_against_it(changes, fragments):
+    """The simulated start (count, workspace), silenced nodes, segments and the simulation step are checked against the robot."""
+    from dataclasses import replace
+    with pytest.raises(ConfigError) as info:
+        check_settings_for_robot(replace(Settings(), **changes), paper_demo())
+    for fragment in fragments:
+        assert fragment in str(info.value)
+
+
+def test_a_start_on_the_workspace_edge_is_accepted():
+    """|rho_bar| = d * phi_max on every segment is inside the workspace."""
+    from dataclasses import replace
+    edge = 0.01 * 2 * math.pi / 3
+    check_settings_for_robot(replace(Settings(), sim_start_clarke_m=(edge, 0.0, 0.0, edge, -edge, 0.0, 0.0, -edge)),
+                             paper_demo())
+
+
+def test_an_empty_robot_file_is_refused_not_replaced_by_the_paper_robot(tmp_path):
+    """A robot file without segments raises ConfigError; it no longer silently loads the shipped robot."""
+    empty = tmp_path / "empty.toml"
+    empty.write_text("# nothing yet\n")
+    with pytest.raises(ConfigError, match="at least one"):
+        load_service_config({"robot_file": str(empty)}, {})
+
+
+# zenoh 1.10's messages for zenoh.open failures (as raised, Rust source locations included)
+ZENOH_IN_USE = ("Can not create a new TCP listener bound to tcp/127.0.0.1:7447: [127.0.0.1:7447: Address already "
+                "in use (os error 98) at /root/.cargo/git/checkouts/zenoh-9c599d5ef3e0480e/cc83980/io/"
+                "zenoh-link-commons/src/tcp.rs:61.] at /root/.cargo/git/checkouts/zenoh-9c599d5ef3e0480e/cc83980/io/"
+                "zenoh-links/zenoh-link-tcp/src/unicast.rs:338.")
+ZENOH_NO_ROUTER = ("Unable to connect to any of [Single(tcp/127.0.0.1:1)]!  at /root/.cargo/git/checkouts/"
+                   "zenoh-9c599d5ef3e0480e/cc83980/zenoh/src/net/runtime/orchestrator.rs:447.")
+
+
+def test_a_port_in_use_names_the_endpoint_the_setting_and_the_holder(monkeypatch):
+    """Address in use becomes 'cannot listen on <endpoint> (zenoh_listen): address already in use; held by <pid: command>'."""
+    monkeypatch.setattr(session_errors, "port_holder", lambda endpoint: "pid 42: clarke run router")
+    line = session_errors.describe_open_error(Settings(zenoh_listen=("tcp/127.0.0.1:7447",)), ZENOH_IN_USE)
+    assert line == ("cannot listen on tcp/127.0.0.1:7447 (zenoh_listen): address already in use; "
+                    "held by pid 42: clarke run router")
+    monkeypatch.setattr(session_errors, "port_holder", lambda endpoint: None)
+    router = Settings(zenoh_mode="router", zenoh_connect=(), zenoh_listen=("tcp/127.0.0.1:7447",))
+    line = session_errors.describe_open_error(router, ZENOH_IN_USE)
+    assert "(zenoh_listen, or zenoh_connect for the router)" in line and line.endswith("by another process")
+
+
+def test_other_open_failures_are_one_line_without_rust_locations():
+    """A client without a router names zenoh_connect; anything else keeps zenoh's words minus the source locations."""
+    line = session_errors.describe_open_error(Settings(zenoh_mode="client", zenoh_connect=("tcp/127.0.0.1:1",)),
+                                              ZENOH_NO_ROUTER)
+    assert line.startswith("cannot connect to tcp/127.0.0.1:1 (zenoh_connect, client mode)")
+    line = session_errors.describe_open_error(Settings(), "invalid port value at /a/b/lib.rs:62.\nmore")
+    assert line.endswith(": invalid port value more") and "\n" not in line and ".rs" not in line
+
+
+def test_port_holder_finds_the_listening_process_through_proc(tmp_path):
+    """/proc/net/tcp's LISTEN line for the port gives the inode; /proc/<pid>/fd the process; its cmdline reads as `clarke run router`."""
+    (tmp_path / "net").mkdir()
+    header = "  sl  local_address rem_address   st tx_queue rx_queue tr tm->when retrnsmt   uid  timeout inode\n"
+    (tmp_path / "net" / "tcp").write_text(
+        header
+        + "   0: 0100007F:1D1F 00000000:0000 0A 00000000:00000000 00:00000000 00000000     0        0 777 1\n"
+        + "   1: 0100007F:1F90 0100007F:9C40 01 00000000:00000000 00:00000000 00000000     0        0 888 1\n")
+    (tmp_path / "net" / "tcp6").write_text(header)
+    fd = tmp_path / "42" / "fd"
+    fd.mkdir(parents=True)
+    (fd / "3").symlink_to("socket:[777]")
+    (tmp_path / "42" / "cmdline").write_bytes(b"/venv/bin/python\0-m\0cli.main\0run\0router\0")
+    assert session_errors.port_holder("tcp/127.0.0.1:7455", proc=tmp_path) == "pid 42: clarke run router"
+    assert session_errors.port_holder("tcp/127.0.0.1:8080", proc=tmp_path) is None   # connected, not listening
+    assert session_errors.port_holder("unixsock-stream//tmp/z.sock", proc=tmp_path) is None
