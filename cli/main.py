@@ -129,12 +129,46 @@ def _settings_cli(args) -> dict:
     return cli
 
 
+def _check_writable(path: str, label: str) -> None:
+    """Raise ConfigError unless the file ``path`` can be written; makes its folder if missing.
+
+    The folder stays (the service writes there next); a file the check made is removed again.
+    """
+    from pathlib import Path
+
+    from common.errors import ConfigError
+
+    target = Path(path).expanduser()
+    if target.is_dir():
+        raise ConfigError(f"{label}: {path!r} is a folder, not a file")
+    existing = next(p for p in target.absolute().parents if p.exists())
+    if not existing.is_dir():
+        raise ConfigError(f"{label}: cannot write {path!r}: {str(existing)!r} is a file, not a folder")
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        existed = target.exists()
+        with open(target, "ab"):
+            pass
+        if not existed:
+            target.unlink()
+    except OSError as exc:
+        raise ConfigError(f"{label}: cannot write {path!r}: {exc.strerror or exc}") from None
+
+
 def cmd_run(args) -> int:
     import importlib
 
-    from common.config import load_service_config
+    from common.config import load_service_config, setting_origin
 
-    settings, robot = load_service_config(_settings_cli(args))
+    cli = _settings_cli(args)
+    settings, robot = load_service_config(cli)
+    if args.service in ("bridge", "actuator-sim"):
+        from robot_bridge.can_protocol import check_robot_fits_protocol
+        check_robot_fits_protocol(robot)
+    outputs = {"bridge": ("bus_log",), "recorder": ("recorder_path",)}.get(args.service, ())
+    for name in outputs:
+        if getattr(settings, name):
+            _check_writable(getattr(settings, name), setting_origin(name, cli))
     logging.getLogger().setLevel(settings.log_level.upper())
     module = importlib.import_module(_SERVICE_MODULES.get(args.service, "services." + args.service.replace("-", "_")))
     return module.main(robot, settings)
@@ -181,9 +215,11 @@ def _service_of(pid: int) -> str | None:
 
 def cmd_dbc(args) -> int:
     from common.robot import load_robot
+    from robot_bridge.can_protocol import check_robot_fits_protocol
     from robot_bridge.dbc import dbc_for_robot
 
     robot = load_robot(args.robot_file)
+    check_robot_fits_protocol(robot)
     text = dbc_for_robot(robot, fd=args.fd, robot_id=args.robot_id)
     if args.out:
         with open(args.out, "w") as f:
@@ -303,7 +339,9 @@ def main(argv=None) -> int:
     try:
         return args.func(args)
     except ClarkeError as exc:
-        print(f"clarke {args.command}: error: {exc}", file=sys.stderr)
+        # One line, whatever the message holds (a process's log tail, a parser's context).
+        message = " | ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+        print(f"clarke {args.command}: error: {message or type(exc).__name__}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130
