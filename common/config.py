@@ -59,6 +59,8 @@ class Settings:
     desired_timeout_s: float = 0.1            # controller holds the last desired position (no feed-forward)
     max_age_s: float = 0.5                    # messages older than this are stale
     max_future_s: float = 0.05                # messages stamped further ahead are rejected (clock skew)
+    measured_max_age_samples: float = 3.0     # controller: measured older than this many samples is ignored
+    goal_max_lead_s: float = 5.0              # trajectory: a goal may start at most this far ahead of now
     stats_period_s: float = 1.0
     planner_source: str = "command"           # "command" (clarke goto) or "sampler" (Sec. III)
     planner_dwell_s: float = 1.0              # sampler: rest between motions

@@ -61,12 +61,12 @@ class CanBus:
     def send(self, frame: Frame, timeout: float | None = 0.01) -> None:
         msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=frame.is_extended_id,
                           is_fd=frame.is_fd, bitrate_switch=frame.is_fd, channel=self.channel)
+        msg.timestamp = time.time()  # when the frame is handed to the bus (the log's time)
         try:
             self._bus.send(msg, timeout=timeout)
         except (can.CanError, OSError) as exc:
             raise BusError(f"send on {self.channel} failed: {exc}") from None
         if self._log_writer is not None:
-            msg.timestamp = time.time()
             msg.is_rx = False
             self._log(msg)
 

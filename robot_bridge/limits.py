@@ -7,13 +7,16 @@ Rule, per segment and command (documented in docs/bridge.md):
    bounds every joint by :math:`|\\rho_i| \\le d_i\\phi_\\max`. A command outside is projected
    radially onto the boundary, :math:`\\bar\\rho \\leftarrow \\bar\\rho\\, d\\phi_\\max/|\\bar\\rho|`:
    the bending plane is kept and the joints stay consistent (eq. (2)); counted ``displacement``.
-3. **Rate.** Between two command frames :math:`\\Delta t` apart no joint target may move more
-   than :math:`r\\,\\max(\\Delta t, T_s)` with :math:`r = c_r v_\\max` (``rate_limit_factor``
-   :math:`c_r`, default 30) and :math:`T_s` the sample time: commands that arrive bunched by
-   scheduling jitter still get one sample's allowance each, while a faster stream of commands
-   cannot move the joints faster than :math:`r` on average. A larger step is shortened along its own direction until the busiest joint is
-   at the limit; counted ``rate``. The guard is against jumps (a faulty or restarted
-   controller, a stale command after a pause), not a trajectory limit: the P term of the
+3. **Rate, over time.** A joint target put on the bus may differ from the last one put on the
+   bus by at most :math:`r\\,(t - t_\\mathrm{last})`, both times taken on the bridge's monotonic
+   clock when the frames are sent, with :math:`r = c_r v_\\max` (``rate_limit_factor``
+   :math:`c_r`, default 30). Frame sets of a segment are at least one sample time :math:`T_s`
+   apart (the bridge's send gate), so the allowance per frame set is at least :math:`r T_s`.
+   By the triangle inequality the rule then holds over every window, however commands arrive:
+   no joint target on the bus moves faster than :math:`r`. A larger step is shortened along its
+   own direction until the busiest joint is at the limit; counted ``rate``. The guard is
+   against jumps (a faulty or restarted controller, a stale command after a pause, a stream of
+   commands much faster than the sample time), not a trajectory limit: the P term of the
    controller passes sensor noise into the commands (k_p x 0.1 mm per sample), so in the
    paper's demo commanded joint targets legitimately change at up to about 0.23 m/s while the
    desired path stays within v_max = 0.01 m/s.
@@ -59,7 +62,7 @@ class SegmentLimiter:
             target *= self.max_modulus_m / modulus
             hits.add("displacement")
         if self.last_clarke is not None and self.last_time_s is not None:
-            dt = max(time_s - self.last_time_s, self.sample_time_s)
+            dt = max(time_s - self.last_time_s, 0.0)
             step = target - self.last_clarke
             joint_step = np.abs(self.layout.joints_from_clarke(step)).max()
             allowed = self.rate_limit_m_s * dt

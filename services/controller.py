@@ -1,18 +1,23 @@
 """Controller service: ``desired`` and ``measured`` in, ``command`` out, per segment (Sec. V).
 
 Runs the P controller with pre-compensation (``k_p`` of Table I) or the PD controller
-(``k_d_s > 0``) of :mod:`common.control` once per accepted ``measured`` message, with the latest
+(``k_d_s > 0``) of :mod:`common.control` once per fresh ``measured`` message, with the latest
 ``desired``. Rules that keep the robot safe when a neighbour fails:
 
+- ``measured`` older than ``measured_max_age_samples`` sample times (stamp to the moment it is
+  used; default 3) is rejected as ``stale``: the loop never closes on an old position;
 - no ``desired`` yet: no command (the bridge holds);
-- ``desired`` older than ``desired_timeout_s``: hold its position, without feed-forward of a
-  velocity that is no longer being followed;
-- no ``measured`` for ``measured_timeout_s``: stop commanding, report ``measured_timeout`` in the
-  stats and the log, and start afresh (derivative memory cleared) when measurements return.
+- ``desired`` whose stamp is older than ``desired_timeout_s`` when it is used: hold its
+  position, without feed-forward of a velocity that is no longer being followed; counted
+  ``desired_stale_hold`` and reported as ``holding:stale_desired:<segments>``;
+- no fresh ``measured`` for ``measured_timeout_s``: stop commanding, report
+  ``measured_timeout:<segments>``, and start afresh (derivative memory cleared) when
+  measurements return.
 
-The control step runs in the Zenoh callback of ``measured`` (one thread for all segments):
-it takes about 10 us, less than handing the message to another thread would cost. ``desired``
-messages wait in a ring buffer that this callback drains first.
+Each segment's ``measured`` waits in its own bounded queue; the Zenoh callback takes the newest
+acceptable one of each queue (older ones are dropped as ``superseded``) and steps at most once
+per half sample time and segment (``measured_too_soon`` otherwise), so a flood on one segment
+costs the others one validation and no control step. ``desired`` is polled there too.
 """
 
 from __future__ import annotations
@@ -40,11 +45,20 @@ def main(robot: RobotConfig, settings: Settings) -> int:
         ctl = {s: ClarkeController(fw.k_p, robot.plant.time_constant_s, ts, k_d=fw.k_d_s) for s in segments}
         out = {s: svc.publisher(keys.segment_key(robot.name, s, "command"), "command") for s in segments}
         timed_out = {s: True for s in segments}
+        stale_desired = {s: False for s in segments}
         lock = threading.Lock()
         desired = svc.subscribe_segments("desired", segments, poll=True)
 
+        min_step_ns = int(ts / 2 * 1e9)
+        last_step_ns = {s: 0 for s in segments}
+
         def on_measured(s, msg, now):
-            svc.make_realtime()  # once per callback thread
+            # At most one step per half sample and segment: a flood of measurements on one
+            # segment costs a lookup per message, not a control step (counted).
+            if now - last_step_ns[s] < min_step_ns:
+                svc.stats.count("events", "measured_too_soon")
+                return
+            last_step_ns[s] = now
             with lock:
                 desired.poll()
                 d = desired[s].latest
@@ -58,7 +72,8 @@ def main(robot: RobotConfig, settings: Settings) -> int:
                                  "resumed" if svc.stats.events.get("measured_timeout") else "arrived")
                 pos = np.array([d["position"]])
                 measured_pos = np.array([msg["position"]])
-                if desired[s].age_s(now) > settings.desired_timeout_s:
+                stale_desired[s] = desired[s].stamp_age_s(now) > settings.desired_timeout_s
+                if stale_desired[s]:
                     svc.stats.count("events", "desired_stale_hold")
                     u = ctl[s].step(pos, ZERO, ZERO, measured_pos)
                 else:
@@ -66,19 +81,30 @@ def main(robot: RobotConfig, settings: Settings) -> int:
                 out[s].put(position=u[0])
             svc.stats.latency("measured_to_command", (time.time_ns() - msg["stamp"]) * 1e-9)
 
-        measured = svc.subscribe_segments("measured", segments, on_message=on_measured,
-                                          joints=lambda s: robot.segments[s].n)
+        measured = svc.subscribe_segments("measured", segments, on_message=on_measured, latest_only=True,
+                                          joints=lambda s: robot.segments[s].n,
+                                          max_age_s=settings.measured_max_age_samples * ts)
         svc.declare_alive()
         poll = min(settings.measured_timeout_s / 4, 0.05)
         while not svc.stop.wait(poll):  # the watchdog
             now = time.time_ns()
             with lock:
+                desired.poll()  # also while no measurement arrives: every sample is counted
                 for s in segments:
                     if not timed_out[s] and measured[s].age_s(now) > settings.measured_timeout_s:
                         timed_out[s] = True
                         svc.stats.count("events", "measured_timeout")
-                        svc.log.warning("segment %d: no measurement for %.0f ms: commands stopped",
+                        svc.log.warning("segment %d: no fresh measurement for %.0f ms: commands stopped",
                                         s, settings.measured_timeout_s * 1e3)
+                    if not timed_out[s] and not stale_desired[s] and desired[s].latest is not None \
+                            and desired[s].stamp_age_s(now) > settings.desired_timeout_s:
+                        stale_desired[s] = True  # also between measurements
                 stale = [s for s in segments if timed_out[s]]
-            svc.stats.status = "ok" if not stale else f"measured_timeout:{keys.compact_segments(stale)}"
+                holding = [s for s in segments if stale_desired[s] and not timed_out[s]]
+            status = []
+            if stale:
+                status.append(f"measured_timeout:{keys.compact_segments(stale)}")
+            if holding:
+                status.append(f"holding:stale_desired:{keys.compact_segments(holding)}")
+            svc.stats.status = " ".join(status) or "ok"
     return 0

@@ -115,7 +115,8 @@ class Planner:
             self.svc.stats.count("rejected", "request")
             reply = {"ok": False, "error": str(exc)}
         except Exception as exc:  # never let a query kill the callback thread
-            self.svc.log.exception("planner request failed")
+            self.svc.log_exception_limited("planning a request")
+            self.svc.stats.count("rejected", "internal")
             reply = {"ok": False, "error": f"internal error: {exc}"}
         query.reply(keys.planner_request_key(self.robot.name), msgpack.packb(reply, use_bin_type=True))
 

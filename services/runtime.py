@@ -5,8 +5,10 @@ its inputs (:meth:`Service.subscribe`) and outputs (:meth:`Service.publisher`), 
 until :attr:`Service.stop` is set by SIGINT or SIGTERM. Closing undeclares everything in reverse
 order and then closes the session, so a process never hangs at exit.
 
-Inputs are validated in the Zenoh callback (schema, then time rules) and rejected messages are
-counted by reason; a bad message never reaches the service's logic and never raises out of a
+Inputs are looked up by exact key in the Zenoh callback and queued per key (bounded); they are
+validated when taken from the queue, just before the service acts on them (schema, then time
+rules), and every sample is counted once: accepted, rejected by reason, or dropped by reason
+(:class:`Stats`). A bad message never reaches the service's logic and never raises out of a
 callback. Time rules, with ``now`` = ``time.time_ns()`` (CLOCK_REALTIME, comparable across hosts
 that run NTP/PTP):
 
@@ -69,18 +71,35 @@ def instance_prefix(pid: int | None = None) -> str:
 
 
 def open_session(settings: Settings) -> zenoh.Session:
+    """Open the session of ``settings``; a failure is a one-line ConfigError (endpoint, setting, holder of a busy port)."""
+    from .session_errors import describe_open_error, without_locations
+
     zenoh.init_log_from_env_or("error")
-    return zenoh.open(zenoh_config(settings))
+    try:
+        conf = zenoh_config(settings)
+    except ConfigError as exc:
+        raise ConfigError(without_locations(str(exc))) from None
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as exc:
+        raise ConfigError(describe_open_error(settings, str(exc))) from None
 
 
 class Stats:
-    """Thread-safe counters of one service instance, published periodically."""
+    """Thread-safe counters of one service instance, published periodically.
+
+    Tables: ``received`` (accepted messages by kind), ``published``, ``rejected`` (by reason),
+    ``dropped`` (valid or not, never looked at: ``queue_full:<kind>``, or inferred from sequence
+    gaps ``lost:<kind>``), ``events``. Every sample a service's subscriber gets is counted exactly
+    once in ``received``, ``rejected`` or ``dropped`` (``lost`` counts samples that never arrived).
+    """
 
     def __init__(self):
         self._lock = threading.Lock()
         self.received: dict[str, int] = {}
         self.published: dict[str, int] = {}
         self.rejected: dict[str, int] = {}
+        self.dropped: dict[str, int] = {}
         self.events: dict[str, int] = {}
         self._latency: dict[str, deque] = {}
         self.status = "starting"
@@ -104,34 +123,37 @@ class Stats:
                     lat[kind] = {"p50": float(np.percentile(arr, 50)), "p99": float(np.percentile(arr, 99)),
                                  "max": float(arr.max()), "count": int(arr.size)}
             return {"received": dict(self.received), "published": dict(self.published),
-                    "rejected": dict(self.rejected), "events": dict(self.events), "latency_us": lat,
-                    "status": self.status, "detail": dict(self.detail)}
+                    "rejected": dict(self.rejected), "dropped": dict(self.dropped), "events": dict(self.events),
+                    "latency_us": lat, "status": self.status, "detail": dict(self.detail)}
+
+
+#: A sequence gap up to this many messages counts them as ``lost``; a larger one is a jump.
+MAX_LOST_GAP = 1000
 
 
 class Inbound:
-    """One validated input key: keeps the latest accepted message and calls ``on_message``."""
+    """One validated input key: admission rules and the latest accepted message.
 
-    def __init__(self, service: "Service", key: str, kind: str, segment: int | None,
-                 on_message: Callable[[dict, int], None] | None, joints: int | None):
-        self.service, self.key, self.kind, self.segment = service, key, kind, segment
-        self.on_message, self.joints = on_message, joints
+    ``max_age_ns`` overrides the service's ``max_age_s`` for this input (the controller keeps
+    ``measured`` to a few samples); ``check(msg)`` adds the service's own meaning checks, raising
+    SchemaError (the trajectory's workspace and start window). ``rejected`` counts admission
+    failures only: what a service later declines to act on is an event. The rules are applied when the message is taken from its
+    queue, i.e. just before the service acts on it, not when Zenoh delivered it.
+    """
+
+    def __init__(self, service: "Service", key: str, kind: str, segment: int | None, joints: int | None,
+                 max_age_ns: int | None = None, check: Callable[[dict], None] | None = None):
+        self.service, self.key, self.kind, self.segment, self.joints = service, key, kind, segment, joints
+        self.check = check
+        self.max_age_ns = service.max_age_ns if max_age_ns is None else max_age_ns
         self.polled = False
         self.latest: dict | None = None
         self.latest_rx_ns = 0
         self._last_seq = -1
         self._last_stamp = -1
-        self._lock = threading.Lock()
-        self.subscriber = None
-
-    def __call__(self, sample: zenoh.Sample) -> None:
-        try:
-            self.accept(sample.payload.to_bytes())
-        except Exception:  # a callback must never raise into Zenoh
-            log.exception("service %s: unexpected error handling %s", self.service.name, self.key)
-            self.service.stats.count("rejected", "internal")
 
     def accept(self, payload: bytes, now_ns: int | None = None) -> dict | None:
-        """Validate ``payload``; on success store it, call ``on_message`` and return it."""
+        """Validate ``payload``; on success store it as :attr:`latest` and return it (else None, counted)."""
         now = time.time_ns() if now_ns is None else now_ns
         svc = self.service
         try:
@@ -139,27 +161,31 @@ class Inbound:
             stamp, seq = msg["stamp"], msg["seq"]
             if stamp > now + svc.max_future_ns:
                 raise SchemaError("future", f"stamp {stamp} is {(stamp - now) / 1e6:.1f} ms in the future")
-            if stamp < now - svc.max_age_ns:
+            if stamp < now - self.max_age_ns:
                 raise SchemaError("stale", f"stamp {stamp} is {(now - stamp) / 1e6:.1f} ms old")
-            with self._lock:
-                if stamp <= self._last_stamp:
-                    reason = "replayed" if (seq == self._last_seq and stamp == self._last_stamp) else "out_of_order"
-                    raise SchemaError(reason, f"seq {seq} stamp {stamp} is not newer than the last accepted "
-                                              f"(seq {self._last_seq}, stamp {self._last_stamp})")
-                if seq <= self._last_seq:
-                    svc.stats.count("events", f"{self.kind}_publisher_restart")
-                elif self._last_seq >= 0 and seq > self._last_seq + 1:
+            if self.check is not None:
+                self.check(msg)  # the service's meaning checks (SchemaError with a reason)
+            if stamp <= self._last_stamp:
+                reason = "replayed" if (seq == self._last_seq and stamp == self._last_stamp) else "out_of_order"
+                raise SchemaError(reason, f"seq {seq} stamp {stamp} is not newer than the last accepted "
+                                          f"(seq {self._last_seq}, stamp {self._last_stamp})")
+            if seq <= self._last_seq:
+                svc.stats.count("events", f"{self.kind}_publisher_restart")
+            elif self._last_seq >= 0 and seq > self._last_seq + 1:
+                gap = seq - self._last_seq - 1
+                if gap <= MAX_LOST_GAP:  # lost on the way (congestion, a dropped sample)
                     svc.stats.count("events", f"{self.kind}_seq_gap")
-                self._last_seq, self._last_stamp = seq, stamp
-                self.latest, self.latest_rx_ns = msg, now
+                    svc.stats.count("dropped", f"lost:{self.kind}", gap)
+                else:                    # no plausible loss: a jump of the publisher's counter
+                    svc.stats.count("events", f"{self.kind}_seq_jump")
+            self._last_seq, self._last_stamp = seq, stamp
+            self.latest, self.latest_rx_ns = msg, now
         except SchemaError as exc:
             svc.reject(self.key, exc)
             return None
         svc.stats.count("received", self.kind)
         # Polled inputs wait for their reader's tick: what is measured then is their age at use.
         svc.stats.latency(f"{self.kind}_age" if self.polled else self.kind, (now - stamp) * 1e-9)
-        if self.on_message is not None:
-            self.on_message(msg, now)
         return msg
 
     def age_s(self, now_ns: int | None = None) -> float:
@@ -168,62 +194,147 @@ class Inbound:
             return float("inf")
         return ((time.time_ns() if now_ns is None else now_ns) - self.latest_rx_ns) * 1e-9
 
+    def stamp_age_s(self, now_ns: int | None = None) -> float:
+        """Seconds since the ``stamp`` of the last accepted message (inf if none): its age at use."""
+        if self.latest is None:
+            return float("inf")
+        return ((time.time_ns() if now_ns is None else now_ns) - self.latest["stamp"]) * 1e-9
+
 
 class SegmentInputs:
-    """One Zenoh subscriber for one kind on several segments, dispatching to per-segment :class:`Inbound`.
+    """One kind of input on several keys, each with its own bounded queue.
 
-    With ``poll=True`` samples wait in a ring buffer (the oldest dropped when full) until
-    :meth:`poll` drains them on the caller's thread: periodic services poll once per tick and
-    pay no thread wake-up per message. Otherwise Zenoh's callback thread validates each sample
-    as it arrives and calls ``on_message`` there.
+    Zenoh's callback looks the sample's key up *exactly* (a wildcard put such as ``clarke/R/**``,
+    or any key that is not one of ours, is rejected as ``unexpected_key``) and appends the
+    payload to that key's queue; a full queue drops its oldest sample (``dropped:
+    queue_full:<kind>``). Validation (:meth:`Inbound.accept`) happens when a queue is drained,
+    just before the service acts:
+
+    - ``poll=True``: :meth:`poll` drains on the caller's thread (periodic services, once per tick);
+    - otherwise the callback drains every queue of this input right away, on its own thread,
+      under a lock (callbacks of several links take turns; no thread hand-off, whose wake-up
+      costs milliseconds on a busy machine), and calls ``on_message(segment, msg, now_ns)`` for
+      every accepted message.
+
+    With ``latest_only`` a drain takes each queue from its newest sample back to the first it
+    accepts and calls ``on_message`` once for it; older samples are ``dropped:
+    superseded:<kind>`` without being looked at. A flood on one segment then costs one
+    validation per drain, and the other segments' samples wait for one drain at most.
     """
 
-    RING_CAPACITY = 512
+    POLL_CAPACITY = 64
+    EVENT_CAPACITY = 16
 
-    def __init__(self, service: "Service", kind: str, inbounds: dict[int, Inbound], key: str, poll: bool):
-        self.service, self.kind, self.inbounds, self.key = service, kind, inbounds, key
-        self._single = next(iter(inbounds.values())) if len(inbounds) == 1 and "*" not in key else None
-        handler = zenoh.handlers.RingChannel(self.RING_CAPACITY) if poll else self._on_sample
+    def __init__(self, service: "Service", kind: str, inbounds: dict[int, Inbound], poll: bool,
+                 on_message: Callable[[int, dict, int], None] | None = None, latest_only: bool = False,
+                 capacity: int | None = None):
+        self.service, self.kind, self.inbounds = service, kind, inbounds
+        self.on_message, self.latest_only, self.polled = on_message, latest_only, poll
+        self.capacity = capacity or (self.POLL_CAPACITY if poll else self.EVENT_CAPACITY)
+        self._queues = {ib.key: deque() for ib in inbounds.values()}
+        self._order = [(ib.segment, ib, self._queues[ib.key]) for ib in inbounds.values()]
+        self._lock = threading.Lock()        # the queues
+        self._drain_lock = threading.Lock()  # one drain at a time: validation state and on_message
+        self.subscribers = []
         for inbound in inbounds.values():
             inbound.polled = poll
-        self.subscriber = service.session.declare_subscriber(key, handler)
-        self.polled = poll
+        for inbound in inbounds.values():
+            self.subscribers.append(service.session.declare_subscriber(inbound.key, self._on_sample))
 
     def __getitem__(self, segment: int) -> Inbound:
         return self.inbounds[segment]
 
-    def _dispatch(self, sample) -> None:
-        inbound = self._single
-        if inbound is None:
-            chunk = str(sample.key_expr).split("/")[2]
-            inbound = self.inbounds.get(int(chunk)) if chunk.isdigit() else None
-            if inbound is None:
-                return  # a segment another instance serves
-        inbound.accept(sample.payload.to_bytes())
-
     def _on_sample(self, sample) -> None:
         try:
-            self._dispatch(sample)
+            key = str(sample.key_expr)
+            queue = self._queues.get(key)
+            if queue is None:
+                self.service.reject(key, SchemaError("unexpected_key", f"{self.kind} on {key!r}: not one of "
+                                                                       f"this service's keys"))
+                return
+            payload = sample.payload.to_bytes()
+            with self._lock:
+                if len(queue) >= self.capacity:
+                    queue.popleft()
+                    self.service.stats.count("dropped", f"queue_full:{self.kind}")
+                queue.append(payload)
+            if not self.polled and not self.service.stop.is_set():
+                self.service.make_realtime()  # once per callback thread
+                self._drain()
         except Exception:  # a callback must never raise into Zenoh
-            log.exception("service %s: unexpected error handling %s", self.service.name, self.key)
+            self.service.log_exception_limited(f"handling {self.kind}")
+            self.service.stats.count("rejected", "internal")
+
+    def _drain(self) -> int:
+        with self._drain_lock:
+            count = 0
+            for segment, inbound, queue in self._order:
+                with self._lock:
+                    if not queue:
+                        continue
+                    items = list(queue)
+                    queue.clear()
+                count += len(items)
+                now = time.time_ns()
+                if self.latest_only:
+                    for i in range(len(items) - 1, -1, -1):
+                        msg = self._accept(inbound, items[i], now)
+                        if msg is not None:
+                            if i:
+                                self.service.stats.count("dropped", f"superseded:{self.kind}", i)
+                            self._deliver(segment, msg, now)
+                            break
+                    continue
+                for payload in items:
+                    msg = self._accept(inbound, payload, now)
+                    if msg is not None:
+                        self._deliver(segment, msg, now)
+            return count
+
+    def _accept(self, inbound: Inbound, payload: bytes, now: int) -> dict | None:
+        try:
+            return inbound.accept(payload, now)
+        except Exception:  # validation raises nothing but SchemaError (handled); belt and braces
+            self.service.log_exception_limited(f"validating {self.kind}")
+            self.service.stats.count("rejected", "internal")
+            return None
+
+    def _deliver(self, segment: int, msg: dict, now: int) -> None:
+        if self.on_message is None:
+            return
+        try:
+            self.on_message(segment, msg, now)
+        except Exception:  # one bad step must not end the input
+            self.service.log_exception_limited(f"acting on {self.kind}")
             self.service.stats.count("rejected", "internal")
 
     def poll(self) -> int:
-        """Validate every waiting sample (``poll=True`` only); returns how many there were."""
-        count = 0
-        while (sample := self.subscriber.try_recv()) is not None:
-            self._on_sample(sample)
-            count += 1
-        return count
+        """Validate every waiting sample; calls ``on_message`` for accepted ones. Returns how many."""
+        return self._drain()
+
+    def quiesce(self, timeout: float) -> None:
+        """Wait until no drain is running (the service is stopping, so no new one starts)."""
+        if self._drain_lock.acquire(timeout=timeout):
+            self._drain_lock.release()
 
 
 class Outbound:
-    """A declared publisher with its own increasing ``seq``."""
+    """A declared publisher with its own increasing ``seq``.
+
+    Congestion control and priority per kind (:data:`PUBLISH_QOS`, documented in
+    docs/services.md): ``command``/``measured`` are the control loop's data, sent at real-time
+    priority, and dropped rather than block the loop when a link is congested (a late sample is
+    worth less than the next one; the receiver counts the gap as ``lost``). Express (unbatched)
+    sending is off: Zenoh's batching adds no delay on an idle link, while express messages each
+    take a slot of the small per-priority queue and were dropped under CPU load here.
+    """
 
     def __init__(self, service: "Service", key: str, kind: str):
         self.service, self.key, self.kind = service, key, kind
         self.seq = 0
-        self.publisher = service.session.declare_publisher(key)
+        priority, congestion, express = PUBLISH_QOS.get(kind, PUBLISH_QOS["default"])
+        self.publisher = service.session.declare_publisher(key, priority=priority, congestion_control=congestion,
+                                                           express=express)
 
     def put(self, stamp_ns: int | None = None, **fields) -> int:
         """Encode and publish one message; returns its stamp [ns]."""
@@ -232,6 +343,16 @@ class Outbound:
         self.seq += 1
         self.service.stats.count("published", self.kind)
         return stamp
+
+
+#: (priority, congestion control, express) of each published kind.
+PUBLISH_QOS = {
+    "command": (zenoh.Priority.REAL_TIME, zenoh.CongestionControl.DROP, False),
+    "measured": (zenoh.Priority.REAL_TIME, zenoh.CongestionControl.DROP, False),
+    "desired": (zenoh.Priority.INTERACTIVE_HIGH, zenoh.CongestionControl.DROP, False),
+    "goal": (zenoh.Priority.INTERACTIVE_HIGH, zenoh.CongestionControl.BLOCK, False),
+    "default": (zenoh.Priority.DATA, zenoh.CongestionControl.DROP, False),
+}
 
 
 class Service:
@@ -252,6 +373,7 @@ class Service:
         self.max_future_ns = int(settings.max_future_s * 1e9)
         self._declared: list[Any] = []
         self._polled: list[SegmentInputs] = []
+        self._inputs: list[SegmentInputs] = []
         self._rt = threading.local()
         self._reject_log: dict[str, tuple[float, int]] = {}
         self._started = time.monotonic()
@@ -308,6 +430,8 @@ class Service:
         thread = getattr(self, "_stats_thread", None)
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout=1.0)
+        for inputs in self._inputs:  # no callback may still be acting while things are undeclared
+            inputs.quiesce(timeout=1.0)
         while self._declared:
             obj = self._declared.pop()
             try:
@@ -337,27 +461,31 @@ class Service:
     # ---------------------------------------------------------------- inputs and outputs
     def subscribe(self, key: str, kind: str, segment: int | None = None,
                   on_message: Callable[[dict, int], None] | None = None, joints: int | None = None) -> Inbound:
-        inbound = Inbound(self, key, kind, segment, on_message, joints)
-        inbound.subscriber = self.session.declare_subscriber(key, inbound)
-        self._declared.append(inbound.subscriber)
+        """One input key (exact), validated on a worker thread that calls ``on_message(msg, now_ns)``."""
+        inbound = Inbound(self, key, kind, segment, joints)
+        handler = None if on_message is None else (lambda _s, msg, now: on_message(msg, now))
+        self._inputs.append(SegmentInputs(self, kind, {segment: inbound}, False, handler))
+        self._declared.extend(self._inputs[-1].subscribers)
         return inbound
 
     def subscribe_segments(self, kind: str, segments: list[int], on_message=None, poll: bool = False,
-                           joints: Callable[[int], int | None] | None = None) -> SegmentInputs:
-        """Subscribe ``clarke/<robot>/<segment>/<kind>`` for ``segments`` with one Zenoh subscriber.
+                           joints: Callable[[int], int | None] | None = None, latest_only: bool = False,
+                           max_age_s: float | None = None,
+                           check: Callable[[int, dict], None] | None = None) -> SegmentInputs:
+        """Subscribe ``clarke/<robot>/<segment>/<kind>`` for ``segments``, one bounded queue each.
 
-        ``on_message(segment, msg, now_ns)`` runs for every accepted message; ``joints(segment)``
-        gives the expected joint count of ``measured`` messages.
+        ``on_message(segment, msg, now_ns)`` runs for every accepted message (or the newest per
+        round with ``latest_only``); ``joints(segment)`` gives the expected joint count of
+        ``measured`` messages; ``max_age_s`` overrides ``max_age_s`` of the settings; ``check(segment,
+        msg)`` raises SchemaError for a message to reject. See :class:`SegmentInputs` for ``poll``.
         """
-        inbounds = {}
-        for s in segments:
-            handler = None if on_message is None else (lambda msg, now, s=s: on_message(s, msg, now))
-            inbounds[s] = Inbound(self, keys.segment_key(self.robot.name, s, kind), kind, s, handler,
-                                  joints(s) if joints else None)
-        key = (keys.segment_key(self.robot.name, segments[0], kind) if len(segments) == 1
-               else f"{keys.ROOT}/{self.robot.name}/*/{kind}")
-        sub = SegmentInputs(self, kind, inbounds, key, poll)
-        self._declared.append(sub.subscriber)
+        max_age_ns = None if max_age_s is None else int(max_age_s * 1e9)
+        inbounds = {s: Inbound(self, keys.segment_key(self.robot.name, s, kind), kind, s,
+                               joints(s) if joints else None, max_age_ns,
+                               None if check is None else (lambda msg, s=s: check(s, msg))) for s in segments}
+        sub = SegmentInputs(self, kind, inbounds, poll, on_message, latest_only)
+        self._inputs.append(sub)
+        self._declared.extend(sub.subscribers)
         if poll:
             self._polled.append(sub)
         return sub
@@ -383,9 +511,9 @@ class Service:
         self._declared.append(q)
         return q
 
-    def reject(self, key: str, exc: SchemaError) -> None:
+    def reject(self, key: str, exc: SchemaError, table: str = "rejected") -> None:
         """Count a rejected message by reason and log it at most once per second per reason."""
-        self.stats.count("rejected", exc.reason)
+        self.stats.count(table, exc.reason)
         now = time.monotonic()
         last, suppressed = self._reject_log.get(exc.reason, (0.0, 0))
         if now - last >= 1.0:
@@ -394,6 +522,21 @@ class Service:
             self._reject_log[exc.reason] = (now, 0)
         else:
             self._reject_log[exc.reason] = (last, suppressed + 1)
+
+    def decline(self, key: str, exc: SchemaError) -> None:
+        """An accepted message the service does not act on after all: an event, logged like a rejection."""
+        self.reject(key, exc, table="events")
+
+    def log_exception_limited(self, what: str) -> None:
+        """Log the current exception with its traceback at most once per 10 s (others counted)."""
+        now = time.monotonic()
+        last, suppressed = self._reject_log.get("internal", (-1e9, 0))
+        if now - last >= 10.0:
+            more = f" ({suppressed} more suppressed)" if suppressed else ""
+            self.log.exception("service %s: unexpected error %s%s", self.name, what, more)
+            self._reject_log["internal"] = (now, 0)
+        else:
+            self._reject_log["internal"] = (last, suppressed + 1)
 
     # ---------------------------------------------------------------- description and stats
     def _on_description(self, query: zenoh.Query) -> None:

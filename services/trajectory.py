@@ -5,7 +5,9 @@ For each served segment it keeps the current motion and, on an absolute monotoni
 eq. (18). Before the first goal it holds the first measured position; after a motion it holds
 the goal.
 
-A goal starts at its ``start_stamp`` (or at the next tick if that is past) and lasts at least
+A goal's ``start_stamp`` must lie within ``[now - max_age_s, now + goal_max_lead_s]`` when it
+arrives (else it is rejected, ``start_window``). A goal waits until the last tick before its
+``start_stamp`` and starts there (or at the next tick if that is past), and lasts at least
 its ``duration`` (the planner's synchronized duration) and at least what the segment's joint
 limits need. A goal that arrives during a motion replans from the desired state at the start
 instant: position, velocity, acceleration and jerk of the old motion are the initial values
@@ -98,10 +100,21 @@ def main(robot: RobotConfig, settings: Settings) -> int:
             if motion.hold is None and motion.motion is None:
                 motion.hold = np.array(msg["position"])
 
+        lead_ns, lag_ns = int(settings.goal_max_lead_s * 1e9), int(settings.max_age_s * 1e9)
+
+        def check_goal(s: int, msg: dict) -> None:
+            msg["goal"] = motions[s].check_goal(msg["position"])
+            start, now = msg.get("start_stamp"), time.time_ns()
+            if start is not None and not now - lag_ns <= start <= now + lead_ns:
+                raise SchemaError("start_window", f"start_stamp {start} is {(start - now) * 1e-9:+.3f} s from now, "
+                                                  f"outside [-max_age_s, +goal_max_lead_s] = "
+                                                  f"[{-settings.max_age_s}, {settings.goal_max_lead_s}] s")
+
         # Polled once per tick on this thread: no thread wake-up per message.
         goals_in = svc.subscribe_segments("goal", segments, on_message=lambda s, msg, now: goals.append((s, msg)),
-                                          poll=True)
-        # Only needed until every segment has a state to start from; the ring overwrites itself after.
+                                          poll=True, check=check_goal)
+        # Only needed until every segment has a state to start from; drained every tick so that
+        # nothing is dropped (the drops would be counted, and mean nothing).
         measured_in = svc.subscribe_segments("measured", segments, on_message=first_measured, poll=True,
                                              joints=lambda s: robot.segments[s].n)
         out = {s: svc.publisher(keys.segment_key(robot.name, s, "desired"), "desired") for s in segments}
@@ -113,25 +126,25 @@ def main(robot: RobotConfig, settings: Settings) -> int:
         deferred: set[int] = set()
         for _, stamp in schedule:
             goals_in.poll()
-            if any(m.hold is None and m.motion is None for m in motions.values()):
-                measured_in.poll()
+            measured_in.poll()
             while goals:
                 s, msg = goals.pop(0)
-                try:
-                    msg["goal"] = motions[s].check_goal(msg["position"])
-                    waiting[s] = msg                       # the newest goal wins
-                except SchemaError as exc:
-                    svc.reject(keys.segment_key(robot.name, s, "goal"), exc)
+                waiting[s] = msg                           # the newest goal wins
             for s, msg in list(waiting.items()):
                 if stamp < retry_at.get(s, 0):
+                    continue
+                # A goal starts from the state at the last tick before its start_stamp, never
+                # from a state further ahead: whatever its stamp says, the stream stays continuous.
+                if msg.get("start_stamp", stamp) > stamp + schedule.period_ns:
                     continue
                 motion = motions[s]
                 start_ns = max(msg.get("start_stamp", stamp), stamp)
                 try:
                     duration = motion.start(msg["goal"], motion.t(start_ns), msg.get("duration", 0.0), mode)
-                except SchemaError as exc:
+                except SchemaError as exc:                 # no state to start from (yet)
                     del waiting[s]
-                    svc.reject(keys.segment_key(robot.name, s, "goal"), exc)
+                    svc.stats.count("events", f"goal_refused_{exc.reason}")
+                    svc.log.warning("segment %d: goal refused: %s", s, exc)
                     continue
                 except ClarkeError as exc:                 # no feasible replan from this state yet
                     if s not in deferred:

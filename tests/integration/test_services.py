@@ -158,7 +158,7 @@ def test_malformed_payloads_are_rejected_and_counted_while_the_service_keeps_run
         bus.put(key, good)
         bus.put(key, good)                                   # the same message again
         expected["replayed"] = expected.get("replayed", 0) + 1
-        bus.put(key, _valid(kind, 9, time.time_ns() - 10**8))  # older than the last accepted
+        bus.put(key, _valid(kind, 9, time.time_ns() - 10**7))  # older than the last accepted
         expected["out_of_order"] = expected.get("out_of_order", 0) + 1
     time.sleep(0.2)
 

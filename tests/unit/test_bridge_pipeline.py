@@ -50,6 +50,9 @@ class StandInService:
     def reject(self, key, exc):
         self.stats.count("rejected", exc.reason)
 
+    def decline(self, key, exc):
+        self.stats.count("events", exc.reason)
+
 
 _channel = iter(range(10**6))
 
@@ -102,7 +105,7 @@ def test_a_command_before_any_feedback_is_refused_and_sends_nothing(rig):
     """Without a measured position to rate-limit from, the bridge writes no frame and counts no_feedback."""
     bridge, svc, listener = rig
     bridge.on_command(0, command([0.001, 0.0]), time.time_ns())
-    assert drain(listener) == [] and svc.stats.rejected == {"no_feedback": 1}
+    assert drain(listener) == [] and svc.stats.events == {"no_feedback": 1} and svc.stats.rejected == {}
 
 
 def test_a_command_beyond_the_workspace_is_projected_onto_it_and_counted(rig):
@@ -128,13 +131,15 @@ def test_a_jump_is_rate_limited_along_its_direction(rig):
     feed_joints(bridge, listener, 2, np.zeros(5), counters)
     bridge.on_command(2, command([0.0, 0.0]), time.time_ns())
     drain(listener)
-    t0 = bridge.limiter[2].last_time_s = time.monotonic() - 0.01   # the last frame 10 ms ago
+    t0 = bridge.limiter[2].last_time_s = time.monotonic() - 0.01   # the last frame 10 ms ago ...
+    bridge.tat_s[2], bridge.sent_s[2] = t0 + bridge.sample_time_s, t0  # ... so the next one is due
+    t_call = time.monotonic()
     bridge.on_command(2, command([0.01, 0.0], seq=2), time.time_ns())
-    dt = bridge.limiter[2].last_time_s - t0
+    t_sent = bridge.limiter[2].last_time_s            # after the send returned
     sent = cp.unpack_command(drain(listener), n=5)
-    allowed = 30 * FW.v_max_m_s * dt
-    assert np.abs(sent).max() <= allowed + 1e-6
-    assert np.abs(sent).max() >= allowed - 1e-6        # it went as far as allowed
+    # Decided between t_call and t_sent: the allowance r (t - t0) lies between these.
+    assert np.abs(sent).max() <= 30 * FW.v_max_m_s * (t_sent - t0) + 1e-6
+    assert np.abs(sent).max() >= 30 * FW.v_max_m_s * (t_call - t0) - 1e-6   # it went as far as allowed
     direction = layout.joints_from_clarke([1.0, 0.0])
     np.testing.assert_allclose(sent / np.abs(sent).max(), direction / np.abs(direction).max(), atol=2e-3)
     assert svc.stats.events["clamped_rate"] == 1
@@ -151,10 +156,12 @@ def test_malformed_commands_never_produce_a_frame(rig, payload):
     """Bytes that are not a valid command (garbage, wrong type, version, NaN, shape, bool) are rejected before the bridge."""
     bridge, svc, listener = rig
     feed_joints(bridge, listener, 0, np.zeros(5), cp.AliveCounters())
-    inbound = Inbound(svc, keys.segment_key("demo", 0, "command"), "command", 0,
-                      lambda msg, now: bridge.on_command(0, msg, now), None)
+    inbound = Inbound(svc, keys.segment_key("demo", 0, "command"), "command", 0, None)
     payload = payload.replace(b"\xa5stamp\x01", b"\xa5stamp" + msgpack.packb(time.time_ns()))
-    assert inbound.accept(payload) is None
+    msg = inbound.accept(payload)
+    if msg is not None:
+        bridge.on_command(0, msg, time.time_ns())
+    assert msg is None
     assert drain(listener) == [] and sum(svc.stats.rejected.values()) == 1
 
 
@@ -166,7 +173,10 @@ def test_the_watchdog_holds_the_last_target_with_fresh_counters(rig):
     first = drain(listener)
     time.sleep(0.15)
     bridge.watchdog()
+    bridge.send_due()
+    time.sleep(bridge.sample_time_s)
     bridge.watchdog()
+    bridge.send_due()
     held = drain(listener)
     assert len(held) == 2 * len(first)
     np.testing.assert_allclose(cp.unpack_command(held[:2], n=5), cp.unpack_command(first, n=5))
@@ -267,3 +277,46 @@ def test_with_can_fd_a_command_is_one_fd_frame_the_simulated_bus_applies():
     finally:
         bus.close()
         sim_bus.close()
+
+
+@pytest.fixture
+def slow_rig():
+    """A bridge at a 200 ms sample time (gate spacing far above scheduling jitter) and a listener."""
+    channel = f"test{next(_channel)}"
+    settings = replace(Settings(), can_channel=channel, sample_time_s=0.2, command_timeout_s=0.1)
+    svc = StandInService(settings)
+    bus, listener = CanBus("virtual", channel), CanBus("virtual", channel)
+    yield Bridge(svc, ROBOT, settings, [0, 1, 2, 3], bus), svc, listener
+    bus.close()
+    listener.close()
+
+
+def test_a_command_that_goes_stale_before_its_frame_set_is_due_is_not_sent(slow_rig):
+    """A command fresh on arrival but older than command_timeout_s when the next frame set is due: no frame, stale_at_send."""
+    bridge, svc, listener = slow_rig
+    feed_joints(bridge, listener, 1, np.zeros(5), cp.AliveCounters())
+    bridge.on_command(1, command([0.0002, 0.0]), time.time_ns())
+    assert len(drain(listener, timeout=0.001)) == 2
+    old = {"v": 1, "seq": 2, "stamp": time.time_ns() - int(0.05e9), "position": [0.0004, 0.0]}
+    bridge.on_command(1, old, time.time_ns())          # within the sample of the first: pending
+    assert drain(listener, timeout=0.001) == []
+    time.sleep(bridge.sample_time_s / 2)               # due now; the command is 150 ms old
+    bridge.send_due()
+    assert drain(listener) == [] and svc.stats.events.get("stale_at_send") == 1
+
+
+def test_commands_within_one_sample_are_coalesced_into_the_newest(slow_rig):
+    """Three commands in quick succession: one frame set now, one for the newest when due, the middle one coalesced."""
+    bridge, svc, listener = slow_rig
+    layout = ROBOT.segments[0].layout
+    feed_joints(bridge, listener, 0, np.zeros(5), cp.AliveCounters())
+    for i, re in enumerate((0.0001, 0.0002, 0.0003)):
+        bridge.on_command(0, command([re, 0.0], seq=i), time.time_ns())
+    first = drain(listener, timeout=0.001)
+    assert drain(listener, timeout=0.001) == []        # the newest waits for its turn
+    time.sleep(bridge.sample_time_s / 2)
+    bridge.send_due()
+    second = drain(listener)
+    np.testing.assert_allclose(cp.unpack_command(first, n=5), layout.joints_from_clarke([0.0001, 0.0]), atol=0.5e-6)
+    np.testing.assert_allclose(cp.unpack_command(second, n=5), layout.joints_from_clarke([0.0003, 0.0]), atol=0.5e-6)
+    assert svc.stats.events["coalesced"] == 1

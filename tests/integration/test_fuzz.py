@@ -1,0 +1,159 @@
+"""Fuzz every subscribed key and queryable of every service: real processes, 1e5 generated payloads.
+
+Six services run at once on a six-segment robot, each on its own segment so that the test is
+the only publisher on every key they read (controller 0, bridge 1 with its simulated bus,
+trajectory 2, planner 3, encoder 4, sim-plant 5). The test then publishes 100,000 payloads
+from :mod:`fuzz_payloads` (about 1% on wildcard and odd keys) with blocking congestion control,
+and sends malformed and valid queries to the planner, the fault queryable and the description.
+
+Checked: no service crashes or logs a traceback; every payload that reached a subscriber is
+counted exactly once in its stats (accepted, rejected by reason, or dropped by reason); the
+bridge, which gets only payloads it must reject, puts no command frame on the bus.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+
+import msgpack
+import pytest
+import zenoh
+
+from common import keys
+
+from fuzz_payloads import Fuzzer, acceptable, random_value
+from zenoh_harness import wait_for
+
+pytestmark = pytest.mark.integration
+PAYLOADS = 100_000
+SEGMENT = {"controller": 0, "bridge": 1, "trajectory": 2, "planner": 3, "encoder": 4, "sim-plant": 5}
+ODD_KEYS = ["clarke/demo/**", "clarke/demo/*/measured", "clarke/demo/*/command", "clarke/demo/²/measured",
+            "clarke/demo/01/measured", "clarke/demo/1/**", "clarke/demo/4/external/*/joints"]
+
+
+def robot_file(tmp_path):
+    text = '[robot]\nname = "demo"\n' + "".join('[[segments]]\nn = 5\nlength_m = 0.07\ndistance_m = 0.01\n'
+                                                for _ in range(6))
+    path = tmp_path / "six.toml"
+    path.write_text(text)
+    return path
+
+
+def inputs() -> dict[str, list[tuple[str, str, int]]]:
+    """Per service: (kind, exact key, joints) of every input."""
+    k = lambda s, kind: keys.segment_key("demo", s, kind)  # noqa: E731
+    return {
+        "controller": [("desired", k(0, "desired"), 5), ("measured", k(0, "measured"), 5)],
+        "bridge": [("command", k(1, "command"), 5)],
+        "trajectory": [("goal", k(2, "goal"), 5), ("measured", k(2, "measured"), 5)],
+        "planner": [("desired", k(3, "desired"), 5), ("measured", k(3, "measured"), 5)],
+        "encoder": [("joints", keys.external_joints_key("demo", 4, "ext"), 4), ("measured", k(4, "measured"), 5)],
+        "sim-plant": [("command", k(5, "command"), 5)],
+    }
+
+
+def accounted(stats: dict) -> int:
+    """Samples a service's subscribers got, by its own counts (sequence-gap inferences excluded)."""
+    return (sum(stats["received"].values())
+            + sum(v for r, v in stats["rejected"].items() if r not in ("fault_request", "request"))
+            + sum(v for r, v in stats["dropped"].items() if not r.startswith("lost:")))
+
+
+def test_1e5_fuzzed_payloads_crash_nothing_are_all_counted_and_never_reach_the_bus(net, bus, tmp_path):
+    """100,000 hostile payloads on every input key, plus fuzzed queries: 0 crashes, 100% counted, 0 command frames."""
+    robot = robot_file(tmp_path)
+    log = tmp_path / "bus.candump"
+    procs = {}
+    for service, s in SEGMENT.items():
+        extra = {"bus_log": str(log)} if service == "bridge" else {}
+        procs[service] = net.start(service, robot_file=str(robot), segments=str(s), encoder_n="4", **extra)
+    bus.subscribe("clarke/demo/stats/**")
+    wait_for(lambda: all(bus.stats("demo", s) and bus.stats("demo", s)["status"] != "starting" for s in SEGMENT),
+             30, "every service's stats")
+    time.sleep(0.5)
+    base = {s: accounted(bus.stats("demo", s)) for s in SEGMENT}
+    ins = inputs()
+    targets = [(svc, kind, key, joints) for svc, lst in ins.items() for kind, key, joints in lst]
+    pubs = {}
+
+    def publisher(key):
+        if key not in pubs:
+            pubs[key] = bus.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        return pubs[key]
+
+    fuzz = Fuzzer(seed=9)
+    rng = random.Random(9)
+    expected = dict.fromkeys(SEGMENT, 0)
+    sent = skipped_valid_commands = 0
+    t0 = time.monotonic()
+    while sent < PAYLOADS:
+        if rng.random() < 0.01:
+            key = rng.choice(ODD_KEYS)
+            payload = fuzz.next(rng.choice(["measured", "command", "desired"]), 5)
+            kind = None
+        else:
+            svc, kind, key, joints = rng.choice(targets)
+            payload = fuzz.next(kind, joints)
+            if svc == "bridge" and acceptable("command", payload, None):
+                skipped_valid_commands += 1
+                continue
+        if kind is None and acceptable("command", payload, None) and zenoh.KeyExpr(key).intersects(
+                zenoh.KeyExpr(ins["bridge"][0][1])):
+            continue  # wildcards reach the bridge too: it must get nothing it could accept
+        publisher(key).put(payload)
+        sent += 1
+        for svc, lst in ins.items():
+            expected[svc] += sum(zenoh.KeyExpr(key).intersects(zenoh.KeyExpr(k)) for _, k, _ in lst)
+        if sent % 1000 == 0:
+            time.sleep(0.01)  # let the services' queues drain now and then (drops are counted anyway)
+    put_s = time.monotonic() - t0
+
+    queries = {"goto": 0, "faults": 0, "description": 0}
+    replies = dict.fromkeys(queries, 0)
+    for i in range(2200):
+        which = ("goto", "faults", "description")[i % 3] if i < 2000 else "description"
+        key = {"goto": keys.planner_request_key("demo"), "faults": keys.actuator_faults_key("demo"),
+               "description": keys.description_key("demo")}[which]
+        r = rng.random()
+        if r < 0.3:
+            payload = rng.randbytes(rng.randint(0, 40))
+        elif r < 0.7:
+            payload = msgpack.packb(random_value(rng))
+        elif which == "goto":
+            payload = msgpack.packb({"v": 1, "goals": {rng.choice(["3", "0", "x", "99"]): [random_value(rng), 0.0]}})
+        else:
+            payload = msgpack.packb({rng.choice(["drop_prob", "delay_s", "silence", "corrupt_prob", "bogus"]):
+                                     random_value(rng)})
+        queries[which] += 1
+        for reply in bus.session.get(key, payload=payload, timeout=2.0):
+            if reply.ok is not None:
+                replies[which] += 1
+    assert replies == queries, f"queries without an answer: asked {queries}, answered {replies}"
+
+    def settled():
+        now = {s: accounted(bus.stats("demo", s)) - base[s] for s in SEGMENT}
+        return now if now == expected else None
+    try:
+        wait_for(settled, 30, "every payload counted")
+    except AssertionError:
+        got = {s: accounted(bus.stats("demo", s)) - base[s] for s in SEGMENT}
+        raise AssertionError(f"counted {got}, delivered {expected}") from None
+    stats = {s: bus.stats("demo", s) for s in SEGMENT}
+    planner, bridge = stats["planner"], stats["bridge"]
+    assert planner["rejected"].get("request", 0) + planner["events"].get("requests_planned", 0) == queries["goto"]
+    assert bridge["rejected"].get("fault_request", 0) + bridge["events"].get("fault_request", 0) == queries["faults"]
+    for service, proc in procs.items():
+        assert proc.poll() is None, f"{service} exited with {proc.returncode}"
+        assert "Traceback" not in net.log(proc), f"{service} logged a traceback:\n{net.log(proc)[-3000:]}"
+        assert stats[service]["rejected"].get("internal", 0) == 0, service
+    assert bridge["received"].get("command", 0) == 0
+    net.stop_all()
+    frames = [line for line in log.read_text().splitlines() if "#" in line]
+    command_frames = [line for line in frames if line.split()[2].split("#")[0] in ("110", "111")]
+    assert frames and command_frames == [], command_frames[:5]
+    print(f"fuzz: {sent} payloads in {put_s:.1f} s ({sent / put_s:.0f}/s), {skipped_valid_commands} valid commands "
+          f"withheld from the bridge, queries {queries}; counted per service {expected}")
+    for service in SEGMENT:
+        st = stats[service]
+        print(f"  {service}: received {st['received']} dropped {st['dropped']} rejected {st['rejected']}")
