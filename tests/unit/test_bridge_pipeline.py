@@ -308,6 +308,7 @@ def test_a_command_that_goes_stale_before_its_frame_set_is_due_is_not_sent(slow_
 def test_commands_within_one_sample_are_coalesced_into_the_newest(slow_rig):
     """Three commands in quick succession: one frame set now, one for the newest when due, the middle one coalesced."""
     bridge, svc, listener = slow_rig
+    bridge.command_max_age_ns = 10**9                 # fresh when due, whatever the test's pace
     layout = ROBOT.segments[0].layout
     feed_joints(bridge, listener, 0, np.zeros(5), cp.AliveCounters())
     for i, re in enumerate((0.0001, 0.0002, 0.0003)):
