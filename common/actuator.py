@@ -5,6 +5,11 @@ Exact discretization with zero-order hold at step :math:`T_s`:
 
 .. math:: y_{k+1} = a\\,y_k + (1 - a)\\,u_k,\\qquad a = e^{-T_s/T_1}.
 
+Held for m steps, the input's response is exact in closed form (the recursion is a geometric
+series in :math:`a`), so a simulation that wakes up late can catch up in one step:
+
+.. math:: y_{k+m} = a^m\\,y_k + (1 - a^m)\\,u_k,\\qquad m = 0, 1, 2, \\ldots
+
 What a sensor reports is :math:`y_k + w_k` with :math:`w_k \\sim \\mathcal{U}[-A, A]` independent per
 joint and sample (demo: A = 0.1 mm), drawn from a seeded generator.
 """
@@ -45,15 +50,24 @@ class PT1Actuators:
         self.rng = rng
         self.pole = float(np.exp(-self.sample_time_s / self.time_constant_s))
 
-    def step(self, command_m) -> np.ndarray:
-        """Hold ``command_m`` (shape of the bank) [m] for one step; returns the new position."""
+    def step(self, command_m, steps: int = 1) -> np.ndarray:
+        """Hold ``command_m`` (shape of the bank) [m] for ``steps`` steps; returns the new position.
+
+        .. math:: y \\leftarrow a^m\\,y + (1 - a^m)\\,u,\\qquad a = e^{-T_s/T_1},\\; m = \\text{steps}
+
+        exact for a held input at any m (the same as m single steps, up to rounding); m = 0
+        leaves the position unchanged. ``steps`` must be an integer >= 0.
+        """
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
+            raise ValidationError(f"steps must be an integer >= 0, got {steps!r}")
         u = np.asarray(command_m, dtype=np.float64)
         if u.shape != self.position_m.shape:
             raise ValidationError(f"command_m must have shape {self.position_m.shape}, got {u.shape}")
         if not np.isfinite(u).all():
             finite_array("command_m", u)
-        self.position_m *= self.pole
-        self.position_m += (1.0 - self.pole) * u
+        decay = self.pole if steps == 1 else self.pole ** int(steps)
+        self.position_m *= decay
+        self.position_m += (1.0 - decay) * u
         return self.position_m
 
     def measure(self) -> np.ndarray:

@@ -113,3 +113,38 @@ def test_initial_position_is_copied():
     bank = PT1Actuators(y0, 0.2, 0.01)
     bank.step(np.ones(3))
     np.testing.assert_array_equal(y0, 0.0)
+
+
+@pytest.mark.parametrize("steps", [0, 1, 2, 17, 350, 5000])
+def test_m_steps_at_once_equal_m_single_steps(steps):
+    """step(u, steps=m) gives y <- a^m y + (1 - a^m) u: the same as m single steps, and m = 0 leaves y alone."""
+    rng = np.random.default_rng(11)
+    y0, u = rng.uniform(-0.01, 0.01, (2, 5)), rng.uniform(-0.01, 0.01, (2, 5))
+    once = PT1Actuators(y0, 0.2, 0.001)
+    stepwise = PT1Actuators(y0, 0.2, 0.001)
+    once.step(u, steps=steps)
+    for _ in range(steps):
+        stepwise.step(u)
+    np.testing.assert_allclose(once.position_m, stepwise.position_m, rtol=1e-11, atol=1e-17)
+    a_m = np.exp(-steps * 0.001 / 0.2)
+    np.testing.assert_allclose(once.position_m, a_m * y0 + (1 - a_m) * u, rtol=1e-11, atol=1e-17)
+
+
+def test_one_step_is_unchanged_by_the_steps_argument():
+    """step(u) and step(u, steps=1) are bit for bit the old single step y <- a y + (1 - a) u."""
+    y0, u = np.array([0.003, -0.001, 0.0]), np.array([-0.002, 0.004, 0.001])
+    default, explicit = PT1Actuators(y0, 0.2, 0.01), PT1Actuators(y0, 0.2, 0.01)
+    default.step(u)
+    explicit.step(u, 1)
+    expected = y0 * default.pole + (1.0 - default.pole) * u
+    np.testing.assert_array_equal(default.position_m, expected)
+    np.testing.assert_array_equal(explicit.position_m, expected)
+
+
+@pytest.mark.parametrize("steps", [-1, 1.5, True, "2", None])
+def test_a_bad_step_count_raises_and_leaves_the_state_unchanged(steps):
+    """steps must be an integer >= 0; anything else raises ValidationError naming it, before the state changes."""
+    bank = PT1Actuators(np.full(3, 0.001), 0.2, 0.01)
+    with pytest.raises(ValidationError, match="steps must be an integer >= 0"):
+        bank.step(np.zeros(3), steps=steps)
+    np.testing.assert_array_equal(bank.position_m, 0.001)
