@@ -2,6 +2,10 @@
 
 With ``can_interface = "virtual"`` the bus is in-process only, so a separate actuator-sim
 process would see no bridge: run the bridge alone then (it embeds the simulated bus).
+
+The stats' ``detail["actuator_sim"]`` is :meth:`SimulatedActuators.snapshot`, renewed after every
+heartbeat round: counts of missed feedback and heartbeat periods, late steps, dropped delayed
+frames, rejected command frames, and the faults in force.
 """
 
 from __future__ import annotations
@@ -30,6 +34,6 @@ def main(robot: RobotConfig, settings: Settings) -> int:
         serve_faults(svc, robot, sim)
         svc.declare_alive()
         svc.make_realtime()
-        sim.run(svc.stop)
+        sim.run(svc.stop, on_heartbeat=lambda snapshot: svc.stats.detail.update(actuator_sim=snapshot))
         svc.log.info("actuator-sim: %s", dict(sim.counts))
     return 0

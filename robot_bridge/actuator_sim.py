@@ -7,18 +7,42 @@ frame leaves the target unchanged), and sends a feedback frame (position plus un
 the robot file's amplitude, seeded) every ``sim_feedback_period_s`` and a heartbeat every
 ``heartbeat_period_s``.
 
+Schedule. Simulated time is tied to the monotonic clock, not to the number of loop passes:
+
+- a pass at time t integrates every step :math:`\\Delta` that has elapsed since the last one,
+  m at once in closed form (:math:`y \\leftarrow a^m y + (1 - a^m) u`, exact for a held u);
+  a command frame takes effect at the first step at or after its receive stamp, so a late
+  pass does not delay commands in simulated time (the nodes behave as if they had run all
+  along) and simulated time never lags real time by more than one step;
+- feedback and heartbeats are due at absolute times :math:`t_0 + iP` (P their period), and
+  :meth:`SimulatedActuators.run` sleeps until the next due time. A pass at or after the due
+  time sends one round with the current state and moves the due time to the first one after
+  t. Periods passed over entirely (the pass came more than one period late) are not sent in
+  a burst: they are counted, in ``counts["feedback_missed"]`` and ``counts["heartbeats_missed"]``
+  (periods of the whole bus, not frames per node).
+
+So a stall of the process delays frames by the stall and no more. ``counts["late_wakeups"]``
+counts passes that started more than one step after their due time.
+
 Faults for tests, set at start (settings ``sim_silence``, ``sim_drop_prob``,
 ``sim_corrupt_prob``, ``sim_delay_s``) or at run time (:meth:`SimulatedActuators.set_faults`,
 reachable over Zenoh as the queryable ``clarke/<robot>/actuator-sim/faults``): silence nodes
-(no feedback, no heartbeat), drop feedback frames, corrupt their checksums, delay them.
+(no feedback, no heartbeat), drop feedback frames, corrupt their checksums, delay them. A
+request is checked as a whole before anything changes: probabilities in [0, 1], a finite delay
+in [0, :data:`MAX_DELAY_S`], nodes that exist in the robot file. At most
+:data:`MAX_DELAYED_FRAMES` delayed frames wait at once; a frame beyond that is dropped and
+counted (``counts["delayed_dropped"]``).
 """
 
 from __future__ import annotations
 
 import collections
 import logging
+import math
 import threading
 import time
+from numbers import Integral, Real
+from typing import Callable
 
 import numpy as np
 
@@ -32,18 +56,56 @@ from .bus import BusError, CanBus
 
 log = logging.getLogger(__name__)
 
+#: Longest feedback delay a fault may ask for [s].
+MAX_DELAY_S = 1.0
+#: Most delayed feedback frames waiting at once: 1 s of the paper robot's feedback
+#: (20 nodes at 100 Hz) is 2000 frames. A frame beyond the bound is dropped and counted.
+MAX_DELAYED_FRAMES = 4096
+# Tolerance of the due-time comparisons [s]: a pass exactly at a due time is not late.
+_EPS_S = 1e-9
+
 
 def parse_nodes(spec: str) -> set[tuple[int, int]]:
-    """``"1:3,2:0"`` -> ``{(1, 3), (2, 0)}``."""
+    """``"1:3,2:0"`` -> ``{(1, 3), (2, 0)}``; raises ValidationError naming ``sim_silence``."""
     out = set()
     for part in filter(None, (p.strip() for p in str(spec).split(","))):
-        seg, _, joint = part.partition(":")
-        out.add((int(seg), int(joint)))
+        seg, sep, joint = part.partition(":")
+        try:
+            out.add((int(seg), int(joint)))
+        except ValueError:
+            raise ValidationError(f"sim_silence must be 'segment:joint,...', got {spec!r}") from None
+        if not sep:
+            raise ValidationError(f"sim_silence must be 'segment:joint,...', got {spec!r}")
     return out
 
 
+class _Due:
+    """Due times ``origin + i * period`` of a periodic send on the monotonic clock."""
+
+    def __init__(self, origin_s: float, period_s: float):
+        self.origin_s, self.period_s, self.index = origin_s, period_s, 0
+
+    def poll(self, now_s: float) -> int | None:
+        """None when nothing is due at ``now_s``; else the number of whole periods passed over
+        (0 on time) after moving the due time to the first one after ``now_s``."""
+        due = self.origin_s + self.index * self.period_s
+        if now_s < due - _EPS_S:
+            return None
+        passed = int(math.floor((now_s - due) / self.period_s + _EPS_S)) + 1
+        self.index += passed
+        return passed - 1
+
+    def next_s(self) -> float:
+        return self.origin_s + self.index * self.period_s
+
+
 class SimulatedActuators:
-    """Every joint node of a robot on one bus."""
+    """Every joint node of a robot on one bus.
+
+    Drive it with :meth:`run` (real time, until a stop event) or call :meth:`tick` with the
+    monotonic time yourself (tests with a fake clock). Counters of what happened are in
+    :attr:`counts`; :meth:`snapshot` gives them with the faults in force, for stats.
+    """
 
     def __init__(self, robot: RobotConfig, settings: Settings, bus: CanBus, segments: list[int] | None = None):
         self.robot, self.bus = robot, bus
@@ -66,29 +128,97 @@ class SimulatedActuators:
             self.targets[s] = y0.copy()
         self.fault_rng = np.random.default_rng(seeds[-1])
         self.counters = cp.AliveCounters()
+        self._feedback_ids = {s: [cp.frame_id(cp.Kind.FEEDBACK, s, j, self.robot_id) for j in range(robot.segments[s].n)]
+                              for s in self.segments}
+        # A heartbeat depends on nothing but its node and counter: all 15 frames of each node.
+        self._heartbeat_frames = {(s, j): [cp.pack_heartbeat(s, j, cp.NodeState.OPERATIONAL, c, robot_id=self.robot_id)
+                                           for c in range(cp.COUNTER_MODULUS)]
+                                  for s in self.segments for j in range(robot.segments[s].n)}
         self.checker = cp.E2EChecker()
         self.lock = threading.Lock()
-        self.silenced = parse_nodes(settings.sim_silence)
-        self.drop_prob, self.corrupt_prob, self.delay_s = (settings.sim_drop_prob, settings.sim_corrupt_prob,
-                                                           settings.sim_delay_s)
+        self.silenced: set[tuple[int, int]] = set()
+        self.drop_prob = self.corrupt_prob = self.delay_s = 0.0
         self.delayed: collections.deque = collections.deque()
         self.counts: collections.Counter = collections.Counter()
+        self._set_faults(silence=sorted(parse_nodes(settings.sim_silence)), drop_prob=settings.sim_drop_prob,
+                         corrupt_prob=settings.sim_corrupt_prob, delay_s=settings.sim_delay_s, prefix="sim_")
+        # The schedule starts at the first tick.
+        self.origin_s: float | None = None
+        self.steps_done = 0
+        self.max_lateness_s = 0.0
+        self._feedback_due: _Due | None = None
+        self._heartbeat_due: _Due | None = None
 
+    # ------------------------------------------------------------ faults
     def set_faults(self, silence=None, unsilence=None, drop_prob=None, corrupt_prob=None, delay_s=None) -> dict:
-        with self.lock:
-            if silence:
-                self.silenced |= {(int(s), int(j)) for s, j in silence}
-            if unsilence:
-                self.silenced -= {(int(s), int(j)) for s, j in unsilence}
-            if drop_prob is not None:
-                self.drop_prob = float(drop_prob)
-            if corrupt_prob is not None:
-                self.corrupt_prob = float(corrupt_prob)
-            if delay_s is not None:
-                self.delay_s = float(delay_s)
-            return {"silenced": sorted(self.silenced), "drop_prob": self.drop_prob,
-                    "corrupt_prob": self.corrupt_prob, "delay_s": self.delay_s}
+        """Change the faults in force and return them; all or nothing.
 
+        Parameters
+        ----------
+        silence, unsilence : list of [segment, joint], optional
+            Nodes to silence (no feedback, no heartbeat) and to wake again; each must exist in
+            the robot file (a node another process simulates is accepted and has no effect here).
+        drop_prob, corrupt_prob : float, optional
+            Probability in [0, 1] of dropping a feedback frame, and of corrupting its CRC.
+        delay_s : float, optional
+            Delay of every feedback frame [s], finite, in [0, :data:`MAX_DELAY_S`].
+
+        Raises
+        ------
+        ValidationError
+            (a ValueError) naming the first bad field and its value; then nothing has changed.
+        """
+        return self._set_faults(silence, unsilence, drop_prob, corrupt_prob, delay_s)
+
+    def _set_faults(self, silence=None, unsilence=None, drop_prob=None, corrupt_prob=None, delay_s=None,
+                    prefix: str = "") -> dict:
+        add = self._nodes(prefix + "silence", silence)
+        remove = self._nodes(prefix + "unsilence", unsilence)
+        drop = _number(prefix + "drop_prob", drop_prob, 1.0)
+        corrupt = _number(prefix + "corrupt_prob", corrupt_prob, 1.0)
+        delay = _number(prefix + "delay_s", delay_s, MAX_DELAY_S)
+        with self.lock:
+            self.silenced = (self.silenced | add) - remove
+            if drop is not None:
+                self.drop_prob = drop
+            if corrupt is not None:
+                self.corrupt_prob = corrupt
+            if delay is not None:
+                self.delay_s = delay
+            return self._faults()
+
+    def _faults(self) -> dict:
+        return {"silenced": [list(node) for node in sorted(self.silenced)], "drop_prob": self.drop_prob,
+                "corrupt_prob": self.corrupt_prob, "delay_s": self.delay_s}
+
+    def _nodes(self, name: str, value) -> set[tuple[int, int]]:
+        """``value`` as a set of (segment, joint) nodes of the robot, or ValidationError naming ``name``."""
+        if value is None:
+            return set()
+        if not isinstance(value, (list, tuple)):
+            raise ValidationError(f"{name} must be a list of [segment, joint] pairs, got {value!r:.80}")
+        out = set()
+        for pair in value:
+            if (not isinstance(pair, (list, tuple)) or len(pair) != 2
+                    or not all(isinstance(x, Integral) and not isinstance(x, bool) for x in pair)):
+                raise ValidationError(f"{name} must be a list of [segment, joint] pairs, got {pair!r:.80} in it")
+            s, j = int(pair[0]), int(pair[1])
+            if not (0 <= s < len(self.robot.segments) and 0 <= j < self.robot.segments[s].n):
+                raise ValidationError(f"{name}: no node segment {s} joint {j} in robot {self.robot.name!r} "
+                                      f"({len(self.robot.segments)} segments)")
+            out.add((s, j))
+        return out
+
+    # ------------------------------------------------------------ stats
+    def snapshot(self) -> dict:
+        """What a stats reader needs, as plain data: ``counts`` (a copy of :attr:`counts`), the
+        faults in force, the number of delayed frames waiting, the simulated time [s] and the
+        largest lateness of a pass so far [s]."""
+        with self.lock:
+            return {"counts": dict(self.counts), "faults": self._faults(), "delayed_frames": len(self.delayed),
+                    "sim_time_s": self.steps_done * self.step_s, "max_lateness_s": self.max_lateness_s}
+
+    # ------------------------------------------------------------ bus
     def handle(self, frame: cp.Frame, now_s: float) -> None:
         """Apply one received frame: command frames of our segments set joint targets."""
         try:
@@ -122,62 +252,144 @@ class SimulatedActuators:
             if self.counts["send_errors"] in (1, 10, 100, 1000):
                 log.warning("actuator-sim: %s", exc)
 
+    def _receive(self) -> list[tuple[cp.Frame, float]]:
+        """Every frame waiting on the bus, with its receive stamp [s, CLOCK_REALTIME]."""
+        frames = []
+        while True:
+            try:
+                got = self.bus.recv(0.0)
+            except BusError as exc:
+                self.counts["recv_errors"] += 1
+                if self.counts["recv_errors"] in (1, 10, 100):
+                    log.warning("actuator-sim: %s", exc)
+                return frames
+            if got is None:
+                return frames
+            frames.append(got)
+
     def _feedback(self, now_s: float) -> None:
         with self.lock:
             silenced, drop, corrupt, delay = self.silenced, self.drop_prob, self.corrupt_prob, self.delay_s
-        for s, node in self.nodes.items():
-            measured = node.measure()
-            for j, value in enumerate(measured):
+            measured = {s: node.measure() for s, node in self.nodes.items()}
+        extended = self.robot_id is not None
+        for s, values in measured.items():
+            # The frames of pack_feedback, built from one vectorised fixed-point conversion per
+            # segment (pack_feedback per frame costs most of the simulator's time).
+            raw, saturated = cp.raw_from_position_m(values)
+            for j, ident in enumerate(self._feedback_ids[s]):
                 if (s, j) in silenced:
                     continue
-                frame = cp.pack_feedback(s, j, float(value), 0, self.counters, robot_id=self.robot_id)
+                status = cp.FeedbackStatus.SATURATED if saturated[j] else 0
+                body = bytes((self.counters.next(ident) | status << 4,)) + int(raw[j]).to_bytes(2, "little", signed=True)
+                crc = cp.e2e_crc(ident, body)
                 if drop and self.fault_rng.random() < drop:
                     self.counts["dropped"] += 1
                     continue
                 if corrupt and self.fault_rng.random() < corrupt:
-                    frame = cp.Frame(frame.arbitration_id, bytes([frame.data[0] ^ 0xA5]) + frame.data[1:],
-                                     frame.is_extended_id, frame.is_fd)
+                    crc ^= 0xA5
                     self.counts["corrupted"] += 1
+                frame = cp.Frame(ident, bytes((crc,)) + body, extended)
                 if delay > 0:
-                    self.delayed.append((now_s + delay, frame))
+                    if len(self.delayed) >= MAX_DELAYED_FRAMES:
+                        self.counts["delayed_dropped"] += 1
+                    else:
+                        self.delayed.append((now_s + delay, frame))
                 else:
                     self._send(frame)
 
     def _heartbeat(self) -> None:
         with self.lock:
-            silenced = set(self.silenced)
-        for s, node in self.nodes.items():
-            for j in range(node.position_m.shape[0]):
-                if (s, j) not in silenced:
-                    self._send(cp.pack_heartbeat(s, j, cp.NodeState.OPERATIONAL, self.counters, robot_id=self.robot_id))
+            silenced = self.silenced
+        for node, frames in self._heartbeat_frames.items():
+            if node not in silenced:
+                self._send(frames[self.counters.next(frames[0].arbitration_id)])
 
-    def run(self, stop: threading.Event) -> None:
-        """Step the nodes on an absolute schedule until ``stop`` is set."""
-        from services.schedule import PeriodicSchedule
+    # ------------------------------------------------------------ schedule
+    def tick(self, now_s: float, wall_now_s: float | None = None,
+             frames: list[tuple[cp.Frame, float]] | None = None) -> bool:
+        """One pass at monotonic time ``now_s`` [s]: integrate, take commands, send what is due.
 
-        schedule = PeriodicSchedule(self.step_s, stop)
-        per_feedback = max(1, round(self.feedback_period_s / self.step_s))
-        per_heartbeat = max(1, round(self.heartbeat_period_s / self.step_s))
-        for k, _ in schedule:
-            now = time.monotonic()
-            while True:
-                try:
-                    got = self.bus.recv(0.0)
-                except BusError as exc:
-                    self.counts["recv_errors"] += 1
-                    if self.counts["recv_errors"] in (1, 10, 100):
-                        log.warning("actuator-sim: %s", exc)
-                    break
-                if got is None:
-                    break
-                self.handle(got[0], now)
-            while self.delayed and self.delayed[0][0] <= now:
-                self._send(self.delayed.popleft()[1])
-            with self.lock:
-                for s, node in self.nodes.items():
-                    node.step(self.targets[s])
-            if k % per_feedback == 0:
-                self._feedback(now)
-            if k % per_heartbeat == 0:
-                self._heartbeat()
-        self.counts["late_steps"] = schedule.late
+        Command frames waiting in the receive queue take effect at the first step at or after
+        their receive stamp (CLOCK_REALTIME, mapped to the monotonic clock with ``wall_now_s``,
+        the realtime clock at ``now_s``): the nodes behave as if they had run all along, however
+        late this pass is. Without ``wall_now_s`` (a fake clock) they take effect at ``now_s``.
+        ``frames``: the received frames with their stamps, if already taken from the bus (by
+        default the pass takes them). The first call starts the schedule (simulated time 0,
+        feedback and heartbeats due at once). Returns True when a heartbeat round was due.
+        """
+        if self.origin_s is None:
+            self.origin_s = now_s
+            self._feedback_due = _Due(now_s, self.feedback_period_s)
+            self._heartbeat_due = _Due(now_s, self.heartbeat_period_s)
+        steps_now = self._step_index(now_s, math.floor)
+        for frame, rx_s in self._receive() if frames is None else frames:
+            if wall_now_s is None:
+                at = steps_now
+            else:
+                at = min(max(self._step_index(now_s - (wall_now_s - rx_s), math.ceil), self.steps_done), steps_now)
+            self._advance(at)
+            self.handle(frame, now_s)
+        self._advance(steps_now)
+        while self.delayed and self.delayed[0][0] <= now_s:
+            self._send(self.delayed.popleft()[1])
+        missed = self._feedback_due.poll(now_s)
+        if missed is not None:
+            self._feedback(now_s)
+            self.counts["feedback_missed"] += missed
+        missed = self._heartbeat_due.poll(now_s)
+        if missed is not None:
+            self._heartbeat()
+            self.counts["heartbeats_missed"] += missed
+        return missed is not None
+
+    def next_due_s(self) -> float:
+        """The monotonic time [s] of the next feedback round, heartbeat round or delayed frame."""
+        due = min(self._feedback_due.next_s(), self._heartbeat_due.next_s())
+        return min(due, self.delayed[0][0]) if self.delayed else due
+
+    def run(self, stop: threading.Event, on_heartbeat: Callable[[dict], None] | None = None) -> None:
+        """Pass whenever something is due (:meth:`next_due_s`) until ``stop`` is set.
+
+        Commands need no pass of their own: :meth:`tick` applies them at their receive stamps.
+        A pass more than one ``sim_step_s`` after its due time counts as ``late_wakeups``.
+        ``on_heartbeat``, if given, gets :meth:`snapshot` after every heartbeat round (the
+        actuator-sim service puts it into its stats).
+        """
+        due = time.monotonic()
+        while not stop.is_set():
+            frames = self._receive()
+            now = time.monotonic()   # read after the bus, right before the sends it decides
+            lateness = now - due
+            if lateness > self.step_s:
+                self.counts["late_wakeups"] += 1
+            self.max_lateness_s = max(self.max_lateness_s, lateness)
+            if self.tick(now, time.time(), frames) and on_heartbeat is not None:
+                on_heartbeat(self.snapshot())
+            due = self.next_due_s()
+            wait = due - time.monotonic()
+            if wait > 0 and stop.wait(wait):
+                return
+
+    def _step_index(self, t_s: float, rounding) -> int:
+        """The integration step at monotonic time ``t_s``, rounded down or up."""
+        x = (t_s - self.origin_s) / self.step_s
+        return int(rounding(x + 1e-6)) if rounding is math.floor else int(rounding(x - 1e-6))
+
+    def _advance(self, steps: int) -> None:
+        """Integrate every node to step ``steps``, holding the targets in force (closed form)."""
+        m = steps - self.steps_done
+        if m <= 0:
+            return
+        with self.lock:
+            for s, node in self.nodes.items():
+                node.step(self.targets[s], m)
+            self.steps_done = steps
+
+
+def _number(name: str, value, maximum: float) -> float | None:
+    """``value`` as a float in [0, maximum], None for None, or ValidationError naming ``name``."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, Real) or not 0.0 <= float(value) <= maximum:
+        raise ValidationError(f"{name} must be a number in [0, {maximum:g}], got {value!r:.80}")
+    return float(value)
