@@ -16,8 +16,8 @@ Runs the P controller with pre-compensation (``k_p`` of Table I) or the PD contr
 
 Each segment's ``measured`` waits in its own bounded queue; the Zenoh callback takes the newest
 acceptable one of each queue (older ones are dropped as ``superseded``) and steps at most once
-per half sample time and segment (``measured_too_soon`` otherwise), so a flood on one segment
-costs the others one validation and no control step. ``desired`` is polled there too.
+per half sample time and segment (newer samples wait in the queue meanwhile), so a flood on
+one segment costs a queue append per message. ``desired`` is polled there too.
 """
 
 from __future__ import annotations
@@ -47,18 +47,9 @@ def main(robot: RobotConfig, settings: Settings) -> int:
         timed_out = {s: True for s in segments}
         stale_desired = {s: False for s in segments}
         lock = threading.Lock()
-        desired = svc.subscribe_segments("desired", segments, poll=True)
-
-        min_step_ns = int(ts / 2 * 1e9)
-        last_step_ns = {s: 0 for s in segments}
+        desired = svc.subscribe_segments("desired", segments, poll=True, latest_only=True)
 
         def on_measured(s, msg, now):
-            # At most one step per half sample and segment: a flood of measurements on one
-            # segment costs a lookup per message, not a control step (counted).
-            if now - last_step_ns[s] < min_step_ns:
-                svc.stats.count("events", "measured_too_soon")
-                return
-            last_step_ns[s] = now
             with lock:
                 desired.poll()
                 d = desired[s].latest
@@ -81,8 +72,10 @@ def main(robot: RobotConfig, settings: Settings) -> int:
                 out[s].put(position=u[0])
             svc.stats.latency("measured_to_command", (time.time_ns() - msg["stamp"]) * 1e-9)
 
+        # At most one step per half sample and segment: a flood of measurements on one segment
+        # costs a queue append per message, not a validation and a control step.
         measured = svc.subscribe_segments("measured", segments, on_message=on_measured, latest_only=True,
-                                          joints=lambda s: robot.segments[s].n,
+                                          joints=lambda s: robot.segments[s].n, min_interval_s=ts / 2,
                                           max_age_s=settings.measured_max_age_samples * ts)
         svc.declare_alive()
         poll = min(settings.measured_timeout_s / 4, 0.05)

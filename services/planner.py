@@ -39,8 +39,9 @@ class Planner:
     def __init__(self, svc: Service, robot: RobotConfig, settings: Settings, segments: list[int]):
         self.svc, self.robot, self.settings, self.segments = svc, robot, settings, segments
         # Polled when a plan is made: the planner needs only the latest state.
-        self.desired = svc.subscribe_segments("desired", segments, poll=True)
-        self.measured = svc.subscribe_segments("measured", segments, poll=True, joints=lambda s: robot.segments[s].n)
+        self.desired = svc.subscribe_segments("desired", segments, poll=True, latest_only=True)
+        self.measured = svc.subscribe_segments("measured", segments, poll=True, latest_only=True,
+                                               joints=lambda s: robot.segments[s].n)
         self.out = {s: svc.publisher(keys.segment_key(robot.name, s, "goal"), "goal") for s in segments}
         self.lock = threading.Lock()
         self.busy_until_ns = 0

@@ -149,11 +149,16 @@ class Inbound:
         self.polled = False
         self.latest: dict | None = None
         self.latest_rx_ns = 0
+        self.last_reason: str | None = None  # why the last sample was rejected (None: accepted)
         self._last_seq = -1
         self._last_stamp = -1
 
-    def accept(self, payload: bytes, now_ns: int | None = None) -> dict | None:
-        """Validate ``payload``; on success store it as :attr:`latest` and return it (else None, counted)."""
+    def accept(self, payload: bytes, now_ns: int | None = None, skipped: int = 0) -> dict | None:
+        """Validate ``payload``; on success store it as :attr:`latest` and return it (else None, counted).
+
+        ``skipped``: samples of this key the caller dropped unseen since the last call; a
+        sequence gap that they explain is not counted as ``lost``.
+        """
         now = time.time_ns() if now_ns is None else now_ns
         svc = self.service
         try:
@@ -171,8 +176,8 @@ class Inbound:
                                           f"(seq {self._last_seq}, stamp {self._last_stamp})")
             if seq <= self._last_seq:
                 svc.stats.count("events", f"{self.kind}_publisher_restart")
-            elif self._last_seq >= 0 and seq > self._last_seq + 1:
-                gap = seq - self._last_seq - 1
+            elif self._last_seq >= 0 and seq > self._last_seq + 1 + skipped:
+                gap = seq - self._last_seq - 1 - skipped
                 if gap <= MAX_LOST_GAP:  # lost on the way (congestion, a dropped sample)
                     svc.stats.count("events", f"{self.kind}_seq_gap")
                     svc.stats.count("dropped", f"lost:{self.kind}", gap)
@@ -181,8 +186,10 @@ class Inbound:
             self._last_seq, self._last_stamp = seq, stamp
             self.latest, self.latest_rx_ns = msg, now
         except SchemaError as exc:
+            self.last_reason = exc.reason
             svc.reject(self.key, exc)
             return None
+        self.last_reason = None
         svc.stats.count("received", self.kind)
         # Polled inputs wait for their reader's tick: what is measured then is their age at use.
         svc.stats.latency(f"{self.kind}_age" if self.polled else self.kind, (now - stamp) * 1e-9)
@@ -218,8 +225,10 @@ class SegmentInputs:
 
     With ``latest_only`` a drain takes each queue from its newest sample back to the first it
     accepts and calls ``on_message`` once for it; older samples are ``dropped:
-    superseded:<kind>`` without being looked at. A flood on one segment then costs one
-    validation per drain, and the other segments' samples wait for one drain at most.
+    superseded:<kind>`` without being looked at. ``min_interval_s`` (with ``latest_only``)
+    leaves a queue untouched for that long after a delivery. A flood on one segment then costs
+    a queue append per sample and one validation per interval, and the other segments'
+    samples wait for one drain at most.
     """
 
     POLL_CAPACITY = 64
@@ -227,9 +236,11 @@ class SegmentInputs:
 
     def __init__(self, service: "Service", kind: str, inbounds: dict[int, Inbound], poll: bool,
                  on_message: Callable[[int, dict, int], None] | None = None, latest_only: bool = False,
-                 capacity: int | None = None):
+                 capacity: int | None = None, min_interval_s: float = 0.0):
         self.service, self.kind, self.inbounds = service, kind, inbounds
         self.on_message, self.latest_only, self.polled = on_message, latest_only, poll
+        self._min_interval_ns = int(min_interval_s * 1e9)
+        self._not_before = {ib.key: 0 for ib in inbounds.values()}
         self.capacity = capacity or (self.POLL_CAPACITY if poll else self.EVENT_CAPACITY)
         self._queues = {ib.key: deque() for ib in inbounds.values()}
         self._order = [(ib.segment, ib, self._queues[ib.key]) for ib in inbounds.values()]
@@ -268,7 +279,10 @@ class SegmentInputs:
     def _drain(self) -> int:
         with self._drain_lock:
             count = 0
+            mono = time.monotonic_ns() if self._min_interval_ns else 0
             for segment, inbound, queue in self._order:
+                if mono and mono < self._not_before[inbound.key]:
+                    continue  # delivered less than min_interval ago: the samples wait (bounded)
                 with self._lock:
                     if not queue:
                         continue
@@ -278,12 +292,18 @@ class SegmentInputs:
                 now = time.time_ns()
                 if self.latest_only:
                     for i in range(len(items) - 1, -1, -1):
-                        msg = self._accept(inbound, items[i], now)
+                        msg = self._accept(inbound, items[i], now, skipped=i)
+                        if msg is None and inbound.last_reason == "stale":
+                            msg = None  # everything older is staler: not looked at
+                        elif msg is None:
+                            continue
+                        if i:
+                            self.service.stats.count("dropped", f"superseded:{self.kind}", i)
                         if msg is not None:
-                            if i:
-                                self.service.stats.count("dropped", f"superseded:{self.kind}", i)
+                            if mono:
+                                self._not_before[inbound.key] = mono + self._min_interval_ns
                             self._deliver(segment, msg, now)
-                            break
+                        break
                     continue
                 for payload in items:
                     msg = self._accept(inbound, payload, now)
@@ -291,9 +311,9 @@ class SegmentInputs:
                         self._deliver(segment, msg, now)
             return count
 
-    def _accept(self, inbound: Inbound, payload: bytes, now: int) -> dict | None:
+    def _accept(self, inbound: Inbound, payload: bytes, now: int, skipped: int = 0) -> dict | None:
         try:
-            return inbound.accept(payload, now)
+            return inbound.accept(payload, now, skipped)
         except Exception:  # validation raises nothing but SchemaError (handled); belt and braces
             self.service.log_exception_limited(f"validating {self.kind}")
             self.service.stats.count("rejected", "internal")
@@ -470,8 +490,8 @@ class Service:
 
     def subscribe_segments(self, kind: str, segments: list[int], on_message=None, poll: bool = False,
                            joints: Callable[[int], int | None] | None = None, latest_only: bool = False,
-                           max_age_s: float | None = None,
-                           check: Callable[[int, dict], None] | None = None) -> SegmentInputs:
+                           max_age_s: float | None = None, check: Callable[[int, dict], None] | None = None,
+                           min_interval_s: float = 0.0) -> SegmentInputs:
         """Subscribe ``clarke/<robot>/<segment>/<kind>`` for ``segments``, one bounded queue each.
 
         ``on_message(segment, msg, now_ns)`` runs for every accepted message (or the newest per
@@ -483,7 +503,7 @@ class Service:
         inbounds = {s: Inbound(self, keys.segment_key(self.robot.name, s, kind), kind, s,
                                joints(s) if joints else None, max_age_ns,
                                None if check is None else (lambda msg, s=s: check(s, msg))) for s in segments}
-        sub = SegmentInputs(self, kind, inbounds, poll, on_message, latest_only)
+        sub = SegmentInputs(self, kind, inbounds, poll, on_message, latest_only, min_interval_s=min_interval_s)
         self._inputs.append(sub)
         self._declared.extend(sub.subscribers)
         if poll:

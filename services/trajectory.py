@@ -116,7 +116,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
         # Only needed until every segment has a state to start from; drained every tick so that
         # nothing is dropped (the drops would be counted, and mean nothing).
         measured_in = svc.subscribe_segments("measured", segments, on_message=first_measured, poll=True,
-                                             joints=lambda s: robot.segments[s].n)
+                                             latest_only=True, joints=lambda s: robot.segments[s].n)
         out = {s: svc.publisher(keys.segment_key(robot.name, s, "desired"), "desired") for s in segments}
         svc.declare_alive()
         svc.make_realtime()

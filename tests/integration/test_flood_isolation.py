@@ -109,5 +109,5 @@ def test_a_flood_on_segment_0_leaves_the_other_segments_tracking_as_before(net, 
         assert rms["flood"][s] <= 1.2 * rms["quiet"][s], (s, rms)
     # What the controller did not act on is counted, not silently lost.
     counted = (stats["dropped"].get("queue_full:measured", 0) + stats["dropped"].get("superseded:measured", 0)
-               + stats["events"].get("measured_too_soon", 0) + sum(stats["rejected"].values()))
+               + sum(stats["rejected"].values()))
     assert counted > 0
