@@ -49,7 +49,7 @@ from .limits import SegmentLimiter
 
 STARTUP_GRACE_S = 2.0
 #: How early (in sample times) a frame set may go before its turn; see Bridge._due_s.
-SEND_TOLERANCE = 0.5
+SEND_TOLERANCE = 0.75
 
 
 class Bridge:
@@ -80,7 +80,6 @@ class Bridge:
         self.pending: dict[int, dict | None] = {s: None for s in segments}
         self.hold_pending = {s: False for s in segments}
         self.tat_s = {s: -float("inf") for s in segments}   # see _due_s
-        self.sent_s = {s: -float("inf") for s in segments}
         self.command_max_age_ns = int(settings.command_timeout_s * 1e9)
         self.wake = threading.Event()
 
@@ -131,19 +130,17 @@ class Bridge:
         """When segment ``s`` may get its next frame set (monotonic [s]).
 
         One frame set per sample time ``Ts``, as a generic cell rate algorithm (virtual
-        scheduling): each set moves the segment's theoretical time on by ``Ts`` from
-        ``max(theoretical, now)``, and a set may go up to ``SEND_TOLERANCE * Ts`` before it, but
-        never sooner than ``(1 - SEND_TOLERANCE) Ts`` after the previous send returned.
-        Any window of length W then holds at most ``1 + (W + SEND_TOLERANCE * Ts) / Ts`` sets,
-        sets are never closer than ``(1 - SEND_TOLERANCE) Ts``, and a command stream at the
-        sample rate with less jitter than the tolerance passes undelayed (a strict ``Ts``
-        spacing timed from the previous send drifts against such a stream: measured here, it
-        delayed commands by 8 ms median and dropped 13% of them, and the loop went unstable).
+        scheduling): each set moves the segment's theoretical time on to
+        ``max(theoretical, t_sent) + Ts``, with ``t_sent`` taken when its send returned, and a
+        set may go up to ``SEND_TOLERANCE * Ts`` before its theoretical time. Because every
+        frame is on the bus by ``t_sent``, the times the frames really left conform too: any
+        window of length W holds at most ``1 + (W + SEND_TOLERANCE * Ts) / Ts`` sets, no two are
+        closer than ``(1 - SEND_TOLERANCE) Ts``, and a command stream at the sample rate whose
+        jitter stays within the tolerance passes undelayed. (A strict ``Ts`` spacing from the
+        previous send drifts against such a stream: measured here, it delayed commands by 8 ms
+        median and coalesced 13% of them, and the control loop went unstable.)
         """
-        ts = self.sample_time_s
-        # The second bound times the spacing from when the last send returned, so that the
-        # spacing holds for the frames on the bus too, whatever delayed them after the decision.
-        return max(self.tat_s[s] - SEND_TOLERANCE * ts, self.sent_s[s] + (1.0 - SEND_TOLERANCE) * ts)
+        return self.tat_s[s] - SEND_TOLERANCE * self.sample_time_s
 
     def _send_if_due(self, s: int, t: float) -> bool:
         """Send the segment's pending command or hold if one frame set is due (under ``lock``).
@@ -187,11 +184,14 @@ class Bridge:
             self.svc.stats.count("events", f"clamped_{hit}")
         # Sent under the lock: frames leave in the order their counters were drawn, and a
         # hold frame computed before this command can never follow it onto the bus.
-        self.tat_s[s] = max(self.tat_s[s], t) + self.sample_time_s
-        if self._send_frames(self._frames(s, joint_targets)):
-            # The rate allowance counts from when the send returned (later than the frames
-            # really left: conservative), to the decision time of the next set (earlier).
-            self.sent_s[s] = limiter.last_time_s = time.monotonic()
+        sent = self._send_frames(self._frames(s, joint_targets))
+        # Timed when the send returned, later than the frames really left: conservative for
+        # both the frame rate (see _due_s) and the rate allowance, which runs from here to the
+        # decision time of the next set (earlier than those frames leave).
+        t_sent = time.monotonic()
+        self.tat_s[s] = max(self.tat_s[s], t_sent) + self.sample_time_s
+        if sent:
+            limiter.last_time_s = t_sent
             if msg is not None:
                 self.svc.stats.latency("command_to_frame", (time.time_ns() - msg["stamp"]) * 1e-9)
         return True

@@ -1,8 +1,8 @@
 """The bridge's promises under a hostile command stream, as real processes with a real bus log.
 
 A 2 kHz stream of valid commands that jump between the two ends of the workspace: the bus must
-show at most one frame set per segment per sample time (on average over every window, with
-half a sample of tolerance; see ``Bridge._due_s``), and no joint target moving faster than the
+show at most one frame set per segment per sample time (on average over every window, with a
+tolerance of a fraction of a sample; see ``Bridge._due_s``), and no joint target moving faster than the
 rate limit ``r`` over any window.
 """
 
@@ -16,6 +16,7 @@ import pytest
 
 from common import keys, schema
 from common.robot import paper_demo
+from robot_bridge.bridge import SEND_TOLERANCE
 
 from zenoh_harness import wait_for
 
@@ -24,6 +25,7 @@ ROBOT = paper_demo()
 FW = ROBOT.framework
 TS = FW.sample_time_s
 RATE_LIMIT = 30 * FW.v_max_m_s
+TAU = SEND_TOLERANCE
 LSB = 1e-6
 
 
@@ -53,7 +55,7 @@ def k(segment, kind):
 
 
 def test_a_2khz_command_stream_gets_one_frame_set_per_sample_and_the_rate_rule_over_every_window(net, bus, tmp_path):
-    """2 kHz of valid commands on segments 0 and 1: one frame set per sample (GCRA, Ts/2 tolerance), no joint faster than r over any window, the rest coalesced."""
+    """2 kHz of valid commands on segments 0 and 1: one frame set per sample (GCRA), no joint faster than r over any window, the rest coalesced."""
     log = tmp_path / "bus.candump"
     net.start("bridge", bus_log=str(log))
     bus.subscribe("clarke/demo/**")
@@ -90,14 +92,16 @@ def test_a_2khz_command_stream_gets_one_frame_set_per_sample_and_the_rate_rule_o
         assert len(mine) > 100, f"segment {s}: only {len(mine)} frame sets"
         gaps = np.diff(times)
         i = int(gaps.argmin())
-        # One frame set per sample time with half a sample of tolerance (Bridge._due_s): sets
-        # never closer than Ts/2, and any window W holds at most 1 + (W + Ts/2) / Ts of them.
-        # Log times are wall-clock at hand-over, the gate's monotonic at decision: 1 ms slack.
-        assert gaps.min() >= TS / 2 - 1e-3, (f"segment {s}: two frame sets {gaps.min() * 1e3:.2f} ms apart; "
-                                             f"gaps around [ms]: {np.round(gaps[max(i - 3, 0):i + 4] * 1e3, 2)}")
+        # One frame set per sample time with a tolerance of tau = SEND_TOLERANCE samples
+        # (Bridge._due_s): sets never closer than (1 - tau) Ts, and any window W holds at most
+        # 1 + (W + tau Ts) / Ts of them. Log times are wall-clock at hand-over, the gate's
+        # monotonic at decision: 0.5 ms slack.
+        assert gaps.min() >= (1 - TAU) * TS - 0.5e-3, (
+            f"segment {s}: two frame sets {gaps.min() * 1e3:.2f} ms apart; "
+            f"gaps around [ms]: {np.round(gaps[max(i - 3, 0):i + 4] * 1e3, 2)}")
         for window in (TS, 10 * TS, 100 * TS):
-            counts = np.searchsorted(times, times + window - 1e-3) - np.arange(len(times))
-            assert counts.max() <= 1 + (window + TS / 2) / TS, (s, window, counts.max())
+            counts = np.searchsorted(times, times + window - 0.5e-3) - np.arange(len(times))
+            assert counts.max() <= 1 + (window + TAU * TS) / TS, (s, window, counts.max())
         # Every window: each pair of frame sets up to 1 s apart.
         worst = 0.0
         for i in range(len(mine)):

@@ -132,7 +132,7 @@ def test_a_jump_is_rate_limited_along_its_direction(rig):
     bridge.on_command(2, command([0.0, 0.0]), time.time_ns())
     drain(listener)
     t0 = bridge.limiter[2].last_time_s = time.monotonic() - 0.01   # the last frame 10 ms ago ...
-    bridge.tat_s[2], bridge.sent_s[2] = t0 + bridge.sample_time_s, t0  # ... so the next one is due
+    bridge.tat_s[2] = t0 + bridge.sample_time_s                       # ... so the next one is due
     t_call = time.monotonic()
     bridge.on_command(2, command([0.01, 0.0], seq=2), time.time_ns())
     t_sent = bridge.limiter[2].last_time_s            # after the send returned
