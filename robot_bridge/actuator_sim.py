@@ -96,6 +96,7 @@ class _Due:
         return passed - 1
 
     def next_s(self) -> float:
+        """The next due time [s]."""
         return self.origin_s + self.index * self.period_s
 
 
