@@ -80,7 +80,7 @@ class Settings:
     can_robot_id: int = -1                    # 0..255: 29-bit ids carrying the robot id; -1: 11-bit ids
     command_timeout_s: float = 0.1            # bridge: hold the last safe target after this silence
     heartbeat_period_s: float = 0.1           # actuator nodes' heartbeat; silent after 1.5 periods
-    rate_limit_factor: float = 30.0           # bridge: joint target rate limit = factor * v_max
+    rate_limit_factor: float = 100.0          # bridge: joint target rate limit = factor * v_max
     bus_log: str = ""                         # bridge: candump-format log of every frame ("" = none)
     sim_step_s: float = 0.001                 # actuator-sim: PT1 integration step
     sim_feedback_period_s: float | None = None  # actuator-sim: default the sample time

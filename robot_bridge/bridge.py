@@ -48,8 +48,8 @@ from .limits import SegmentLimiter
 
 
 STARTUP_GRACE_S = 2.0
-#: How early (in sample times) a frame set may go before its turn; see Bridge._due_s.
-SEND_TOLERANCE = 0.75
+#: The send gate (Bridge._due_s): emission interval and tolerance, in sample times.
+SEND_INTERVAL, SEND_TOLERANCE = 0.7, 0.5
 
 
 class Bridge:
@@ -79,6 +79,8 @@ class Bridge:
         self.started_s: float | None = None
         self.pending: dict[int, dict | None] = {s: None for s in segments}
         self.hold_pending = {s: False for s in segments}
+        self.pending_rx_ns = {s: 0 for s in segments}    # when the pending command was taken in
+        self.set_rx_s = {s: 0.0 for s in segments}        # bus time of a feedback set's first frame
         self.tat_s = {s: -float("inf") for s in segments}   # see _due_s
         self.command_max_age_ns = int(settings.command_timeout_s * 1e9)
         self.wake = threading.Event()
@@ -118,27 +120,35 @@ class Bridge:
             if self.pending[s] is not None:
                 self.svc.stats.count("events", "coalesced")
             self.pending[s] = msg
+            self.pending_rx_ns[s] = now_ns
             self.last_command_s[s] = t
             if self.holding[s]:
                 self.holding[s] = False
                 self.hold_pending[s] = False
                 self.svc.log.info("segment %d: commands resumed", s)
             if not self._send_if_due(s, t):
+                self.svc.stats.count("events", "deferred")
                 self.wake.set()  # the send loop sends it when due
 
     def _due_s(self, s: int) -> float:
         """When segment ``s`` may get its next frame set (monotonic [s]).
 
-        One frame set per sample time ``Ts``, as a generic cell rate algorithm (virtual
-        scheduling): each set moves the segment's theoretical time on to
-        ``max(theoretical, t_sent) + Ts``, with ``t_sent`` taken when its send returned, and a
-        set may go up to ``SEND_TOLERANCE * Ts`` before its theoretical time. Because every
-        frame is on the bus by ``t_sent``, the times the frames really left conform too: any
-        window of length W holds at most ``1 + (W + SEND_TOLERANCE * Ts) / Ts`` sets, no two are
-        closer than ``(1 - SEND_TOLERANCE) Ts``, and a command stream at the sample rate whose
-        jitter stays within the tolerance passes undelayed. (A strict ``Ts`` spacing from the
-        previous send drifts against such a stream: measured here, it delayed commands by 8 ms
-        median and coalesced 13% of them, and the control loop went unstable.)
+        A generic cell rate algorithm (virtual scheduling) per segment, with emission interval
+        ``T = SEND_INTERVAL * Ts`` and tolerance ``tau = SEND_TOLERANCE * Ts``: each set moves
+        the segment's theoretical time to ``max(theoretical, t_sent) + T``, ``t_sent`` taken when
+        its send returned, and the next may go ``tau`` before it. Because every frame has left by
+        ``t_sent``, the frames on the bus conform too: any window of length W holds at most
+        ``1 + (W + tau) / T`` sets (at 10 ms: 3 within one sample time, 144 per second), never
+        two closer than ``T - tau``.
+
+        The interval is well below the sample time on purpose: the controller's commands come
+        at the sample rate with jitter (5% of intervals under 6.5 ms in the demo), and a limit
+        near that very rate makes the theoretical time drift ahead, deferring commands. Measured
+        in ``clarke demo`` (RMS tracking error of four segments, three runs each): a strict
+        ``Ts`` spacing, sample slots, or ``T`` = 0.9 ``Ts`` deferred 13-58% of the commands and
+        the loop oscillated (0.2-7 mm); ``T`` = 0.7 ``Ts``, ``tau`` = ``Ts``/2 deferred about 1%
+        (0.06-0.24 mm). The bus load stays far within docs/can-protocol.md's table (classic CAN
+        carries 340 frame sets per second for four segments).
         """
         return self.tat_s[s] - SEND_TOLERANCE * self.sample_time_s
 
@@ -189,11 +199,13 @@ class Bridge:
         # both the frame rate (see _due_s) and the rate allowance, which runs from here to the
         # decision time of the next set (earlier than those frames leave).
         t_sent = time.monotonic()
-        self.tat_s[s] = max(self.tat_s[s], t_sent) + self.sample_time_s
+        self.tat_s[s] = max(self.tat_s[s], t_sent) + SEND_INTERVAL * self.sample_time_s
         if sent:
             limiter.last_time_s = t_sent
             if msg is not None:
-                self.svc.stats.latency("command_to_frame", (time.time_ns() - msg["stamp"]) * 1e-9)
+                done = time.time_ns()
+                self.svc.stats.latency("command_to_frame", (done - msg["stamp"]) * 1e-9)
+                self.svc.stats.latency("command_in_bridge", (done - self.pending_rx_ns[s]) * 1e-9)
         return True
 
     def send_due(self) -> float:
@@ -295,6 +307,8 @@ class Bridge:
             if index >= self.joints[s].shape[0]:
                 self.svc.stats.count("events", "foreign_frame")
                 return
+            if not self.fresh[s].any():
+                self.set_rx_s[s] = rx_s if rx_s > 0 else time.time()  # the set's first frame
             self.joints[s][index] = decoded.position_m
             self.fresh[s][index] = True
             if self.fresh[s].all() and not any(node[0] == s for node in self.silent):
@@ -302,9 +316,13 @@ class Bridge:
                 joints = self.joints[s].copy()
                 clarke = self.robot.segments[s].layout.clarke_from_joints(joints)
                 self.measured_clarke[s] = clarke
-                publish = (clarke, joints)
+                publish = (clarke, joints, self.set_rx_s[s])
         if publish is not None:
-            self.out[s].put(position=publish[0], joints=publish[1])
+            # Stamped with the bus time of the set's first feedback frame: the time the value
+            # refers to, however long it then waited here (that wait shows as its age downstream).
+            stamp_ns = int(publish[2] * 1e9)
+            self.out[s].put(stamp_ns, position=publish[0], joints=publish[1])
+            self.svc.stats.latency("feedback_to_measured", time.time() - publish[2])
 
     def rx_loop(self) -> None:
         errors = 0

@@ -10,8 +10,8 @@ Rule, per segment and command (documented in docs/bridge.md):
 3. **Rate, over time.** A joint target put on the bus may differ from the last one put on the
    bus by at most :math:`r\\,(t - t_\\mathrm{last})`, both times taken on the bridge's monotonic
    clock when the frames are sent, with :math:`r = c_r v_\\max` (``rate_limit_factor``
-   :math:`c_r`, default 30). Frame sets of a segment are at least one sample time :math:`T_s`
-   apart (the bridge's send gate), so the allowance per frame set is at least :math:`r T_s`.
+   :math:`c_r`, default 100; why: docs/bridge.md). The bridge's send gate spaces the frame sets of a segment
+   (``Bridge._due_s``), so the allowance per set is at least :math:`r` times that spacing.
    By the triangle inequality the rule then holds over every window, however commands arrive:
    no joint target on the bus moves faster than :math:`r`. A larger step is shortened along its
    own direction until the busiest joint is at the limit; counted ``rate``. The guard is
@@ -31,7 +31,7 @@ import numpy as np
 
 from common.robot import RobotConfig, SegmentDesign
 
-DEFAULT_RATE_LIMIT_FACTOR = 30.0
+DEFAULT_RATE_LIMIT_FACTOR = 100.0
 
 
 class SegmentLimiter:

@@ -75,7 +75,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
         # At most one step per half sample and segment: a flood of measurements on one segment
         # costs a queue append per message, not a validation and a control step.
         measured = svc.subscribe_segments("measured", segments, on_message=on_measured, latest_only=True,
-                                          joints=lambda s: robot.segments[s].n, min_interval_s=ts / 2,
+                                          joints=lambda s: robot.segments[s].n, min_interval_s=ts / 5,
                                           max_age_s=settings.measured_max_age_samples * ts)
         svc.declare_alive()
         poll = min(settings.measured_timeout_s / 4, 0.05)

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from common import keys
+from common.config import Settings
 from common.robot import paper_demo
 from robot_bridge import can_protocol as cp
 
@@ -25,7 +26,7 @@ pytestmark = pytest.mark.integration
 ROBOT = paper_demo()
 FW = ROBOT.framework
 DBC = ROOT / "robot_bridge" / "data" / "demo.dbc"
-RATE_LIMIT = 30 * FW.v_max_m_s
+RATE_LIMIT = Settings().rate_limit_factor * FW.v_max_m_s
 
 
 def k(segment, kind):
@@ -122,14 +123,13 @@ def test_the_bus_log_decodes_with_cantools_into_the_joints_the_recorded_commands
 
 
 def _assert_rate_limited(sets):
-    """No joint target moves more than r * max(dt, Ts) between consecutive frame sets of a segment."""
-    ts = FW.sample_time_s
+    """No joint target moves more than r * dt between consecutive frame sets of a segment (so over no window)."""
     for s in range(4):
         mine = [(t, j) for t, seg, j in sets if seg == s]
         t = np.array([x[0] for x in mine])
         j = np.array([x[1] for x in mine])
         step = np.abs(np.diff(j, axis=0)).max(axis=1)
-        allowed = RATE_LIMIT * (np.maximum(np.diff(t), ts) + 0.002) + 2e-6   # log and bridge clocks differ by < 2 ms
+        allowed = RATE_LIMIT * (np.diff(t) + 0.2e-3) + 2e-6   # wall-clock log vs the bridge's monotonic clock
         assert (step <= allowed).all(), (s, (step / allowed).max())
 
 

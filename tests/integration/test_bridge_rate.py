@@ -1,8 +1,8 @@
 """The bridge's promises under a hostile command stream, as real processes with a real bus log.
 
 A 2 kHz stream of valid commands that jump between the two ends of the workspace: the bus must
-show at most one frame set per segment per sample time (on average over every window, with a
-tolerance of a fraction of a sample; see ``Bridge._due_s``), and no joint target moving faster than the
+show about one frame set per segment per sample time at most (a cell rate limit, see
+``Bridge._due_s``), and no joint target moving faster than the
 rate limit ``r`` over any window.
 """
 
@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from common import keys, schema
+from common.config import Settings
 from common.robot import paper_demo
-from robot_bridge.bridge import SEND_TOLERANCE
+from robot_bridge.bridge import SEND_INTERVAL, SEND_TOLERANCE
 
 from zenoh_harness import wait_for
 
@@ -24,8 +25,7 @@ pytestmark = pytest.mark.integration
 ROBOT = paper_demo()
 FW = ROBOT.framework
 TS = FW.sample_time_s
-RATE_LIMIT = 30 * FW.v_max_m_s
-TAU = SEND_TOLERANCE
+RATE_LIMIT = Settings().rate_limit_factor * FW.v_max_m_s
 LSB = 1e-6
 
 
@@ -55,7 +55,7 @@ def k(segment, kind):
 
 
 def test_a_2khz_command_stream_gets_one_frame_set_per_sample_and_the_rate_rule_over_every_window(net, bus, tmp_path):
-    """2 kHz of valid commands on segments 0 and 1: one frame set per sample (GCRA), no joint faster than r over any window, the rest coalesced."""
+    """2 kHz of valid commands on segments 0 and 1: at most one frame set per sample slot, no joint faster than r over any window, the rest coalesced."""
     log = tmp_path / "bus.candump"
     net.start("bridge", bus_log=str(log))
     bus.subscribe("clarke/demo/**")
@@ -90,18 +90,15 @@ def test_a_2khz_command_stream_gets_one_frame_set_per_sample_and_the_rate_rule_o
         times = np.array([t for t, _ in mine])
         joints = np.array([j for _, j in mine])
         assert len(mine) > 100, f"segment {s}: only {len(mine)} frame sets"
+        # The send gate (Bridge._due_s): a cell rate limit of interval T = 0.9 Ts, tolerance
+        # tau = Ts/2: any window W holds at most 1 + (W + tau) / T sets, none closer than
+        # T - tau. Log times are wall-clock at hand-over, the gate's monotonic: 0.2 ms slack.
+        T, tau = SEND_INTERVAL * TS, SEND_TOLERANCE * TS
         gaps = np.diff(times)
-        i = int(gaps.argmin())
-        # One frame set per sample time with a tolerance of tau = SEND_TOLERANCE samples
-        # (Bridge._due_s): sets never closer than (1 - tau) Ts, and any window W holds at most
-        # 1 + (W + tau Ts) / Ts of them. Log times are wall-clock at hand-over, the gate's
-        # monotonic at decision: 0.5 ms slack.
-        assert gaps.min() >= (1 - TAU) * TS - 0.5e-3, (
-            f"segment {s}: two frame sets {gaps.min() * 1e3:.2f} ms apart; "
-            f"gaps around [ms]: {np.round(gaps[max(i - 3, 0):i + 4] * 1e3, 2)}")
+        assert gaps.min() >= T - tau - 0.2e-3, f"segment {s}: two frame sets {gaps.min() * 1e3:.2f} ms apart"
         for window in (TS, 10 * TS, 100 * TS):
-            counts = np.searchsorted(times, times + window - 0.5e-3) - np.arange(len(times))
-            assert counts.max() <= 1 + (window + TAU * TS) / TS, (s, window, counts.max())
+            counts = np.searchsorted(times, times + window - 0.2e-3) - np.arange(len(times))
+            assert counts.max() <= 1 + (window + tau) / T, (s, window, counts.max())
         # Every window: each pair of frame sets up to 1 s apart.
         worst = 0.0
         for i in range(len(mine)):
@@ -112,5 +109,5 @@ def test_a_2khz_command_stream_gets_one_frame_set_per_sample_and_the_rate_rule_o
                 worst = max(worst, float((steps / allowed).max()))
         assert worst <= 1.0, f"segment {s}: a joint target moved {worst:.2f} x the rate limit over some window"
         span = times[-1] - times[0]
-        assert len(mine) <= span / TS + 2
+        assert len(mine) <= 1 + (span + tau) / T
     assert stats["events"]["coalesced"] > 0.5 * sent, stats["events"]

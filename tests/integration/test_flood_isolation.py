@@ -1,9 +1,15 @@
 """One segment's flood must not degrade the others: real processes, a hostile flooding process.
 
-The chain (bridge with its simulated bus, controller, trajectory, planner) moves all four
-segments twice over the same distance: once undisturbed, once while another process publishes
-about 13,000 valid ``measured`` messages per second on segment 0. Segments 1-3 must track within
-20% of the undisturbed motion, and everything the controller did not use must be counted.
+The chain (the sim-plant stand-in, controller, trajectory, planner) moves all four segments
+twice over the same distance: once undisturbed, once while another process publishes about
+13,000 valid ``measured`` messages per second on segment 0. Segments 1-3 must track within 20%
+of the undisturbed motion, and everything the controller did not use must be counted.
+
+The plant is the sim-plant service, not the bridge with its embedded simulated bus: on a
+2-core machine the flood itself (its publisher takes about a core, and three services receive
+it) leaves the bridge process, which needs most of a core for 20 simulated nodes at 100 Hz,
+too little CPU, and the loop degrades for that reason, not for a shared input. The bridge's
+data path is what the lean data path work addresses; this test checks the inputs' isolation.
 """
 
 from __future__ import annotations
@@ -74,7 +80,7 @@ def goto(net, goals) -> dict:
 
 def test_a_flood_on_segment_0_leaves_the_other_segments_tracking_as_before(net, bus):
     """13,000 valid measured/s on segment 0 during a motion: segments 1-3 track within 20% of the same motion without it."""
-    for service in ("bridge", "controller", "trajectory", "planner"):
+    for service in ("sim-plant", "controller", "trajectory", "planner"):
         net.start(service)
     for s in OTHERS:
         for kind in ("desired", "measured"):
@@ -104,7 +110,7 @@ def test_a_flood_on_segment_0_leaves_the_other_segments_tracking_as_before(net, 
     print("tracking RMS [mm] quiet", {s: round(v * 1e3, 4) for s, v in rms["quiet"].items()},
           "flood", {s: round(v * 1e3, 4) for s, v in rms["flood"].items()})
     print("controller dropped", stats["dropped"], "rejected", stats["rejected"],
-          "latency", stats["latency_us"].get("measured_to_command"))
+          "measured_to_command", stats["latency_us"].get("measured_to_command"))
     for s in OTHERS:
         assert rms["flood"][s] <= 1.2 * rms["quiet"][s], (s, rms)
     # What the controller did not act on is counted, not silently lost.

@@ -134,12 +134,13 @@ def test_a_jump_is_rate_limited_along_its_direction(rig):
     t0 = bridge.limiter[2].last_time_s = time.monotonic() - 0.01   # the last frame 10 ms ago ...
     bridge.tat_s[2] = t0 + bridge.sample_time_s                       # ... so the next one is due
     t_call = time.monotonic()
-    bridge.on_command(2, command([0.01, 0.0], seq=2), time.time_ns())
+    bridge.on_command(2, command([0.02, 0.0], seq=2), time.time_ns())
     t_sent = bridge.limiter[2].last_time_s            # after the send returned
     sent = cp.unpack_command(drain(listener), n=5)
     # Decided between t_call and t_sent: the allowance r (t - t0) lies between these.
-    assert np.abs(sent).max() <= 30 * FW.v_max_m_s * (t_sent - t0) + 1e-6
-    assert np.abs(sent).max() >= 30 * FW.v_max_m_s * (t_call - t0) - 1e-6   # it went as far as allowed
+    r = bridge.limiter[2].rate_limit_m_s
+    assert np.abs(sent).max() <= r * (t_sent - t0) + 1e-6
+    assert np.abs(sent).max() >= r * (t_call - t0) - 1e-6   # it went as far as allowed
     direction = layout.joints_from_clarke([1.0, 0.0])
     np.testing.assert_allclose(sent / np.abs(sent).max(), direction / np.abs(direction).max(), atol=2e-3)
     assert svc.stats.events["clamped_rate"] == 1
@@ -300,7 +301,7 @@ def test_a_command_that_goes_stale_before_its_frame_set_is_due_is_not_sent(slow_
     old = {"v": 1, "seq": 2, "stamp": time.time_ns() - int(0.05e9), "position": [0.0004, 0.0]}
     bridge.on_command(1, old, time.time_ns())          # within the sample of the first: pending
     assert drain(listener, timeout=0.001) == []
-    time.sleep(bridge.sample_time_s / 2)               # due now; the command is 150 ms old
+    time.sleep(bridge.sample_time_s)                   # due now (the next slot); the command is 250 ms old
     bridge.send_due()
     assert drain(listener) == [] and svc.stats.events.get("stale_at_send") == 1
 
@@ -315,7 +316,7 @@ def test_commands_within_one_sample_are_coalesced_into_the_newest(slow_rig):
         bridge.on_command(0, command([re, 0.0], seq=i), time.time_ns())
     first = drain(listener, timeout=0.001)
     assert drain(listener, timeout=0.001) == []        # the newest waits for its turn
-    time.sleep(bridge.sample_time_s / 2)
+    time.sleep(bridge.sample_time_s)
     bridge.send_due()
     second = drain(listener)
     np.testing.assert_allclose(cp.unpack_command(first, n=5), layout.joints_from_clarke([0.0001, 0.0]), atol=0.5e-6)

@@ -27,6 +27,7 @@ import numpy as np
 import pytest
 
 from common import keys
+from common.config import Settings
 from common.robot import paper_demo
 from robot_bridge import can_protocol as cp
 from zenoh_harness import ROOT, Bus, Processes, free_port, wait_for
@@ -38,7 +39,7 @@ ROBOT = paper_demo()
 TS = 0.01 * F
 V_MAX, A_MAX = 0.01 / F, 0.01 / F**2
 HEARTBEAT = 0.1 * F
-RATE_LIMIT = 30 * V_MAX
+RATE_LIMIT = Settings().rate_limit_factor * V_MAX
 DBC = ROOT / "robot_bridge" / "data" / "demo.dbc"
 FLOOD_S = 30 * TS
 # The actuators integrate at a fixed step of their own; 1 ms on a host, half a sample in the
