@@ -16,7 +16,7 @@ Runs the P controller with pre-compensation (``k_p`` of Table I) or the PD contr
 
 Each segment's ``measured`` waits in its own bounded queue; the Zenoh callback takes the newest
 acceptable one of each queue (older ones are dropped as ``superseded``) and steps at most once
-per half sample time and segment (newer samples wait in the queue meanwhile), so a flood on
+per fifth of a sample time and segment (newer samples wait in the queue meanwhile), so a flood on
 one segment costs a queue append per message. ``desired`` is polled there too.
 """
 
@@ -72,7 +72,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
                 out[s].put(position=u[0])
             svc.stats.latency("measured_to_command", (time.time_ns() - msg["stamp"]) * 1e-9)
 
-        # At most one step per half sample and segment: a flood of measurements on one segment
+        # At most one step per fifth of a sample and segment: a flood of measurements on one segment
         # costs a queue append per message, not a validation and a control step.
         measured = svc.subscribe_segments("measured", segments, on_message=on_measured, latest_only=True,
                                           joints=lambda s: robot.segments[s].n, min_interval_s=ts / 5,
