@@ -118,6 +118,8 @@ FLOAT_RANGES = {
     "command_timeout_s": (0.0, 60.0, True),
     "max_age_s": (0.0, 60.0, True),
     "max_future_s": (0.0, 60.0, True),
+    "measured_max_age_samples": (1.0, 1000.0, False),
+    "goal_max_lead_s": (0.0, 3600.0, False),
     "stats_period_s": (0.01, 3600.0, False),
     "planner_dwell_s": (0.0, 3600.0, False),
     "planner_lead_s": (0.0, 10.0, False),

@@ -6,8 +6,8 @@ eq. (18). Before the first goal it holds the first measured position; after a mo
 the goal.
 
 A goal's ``start_stamp`` must lie within ``[now - max_age_s, now + goal_max_lead_s]`` when it
-arrives (else it is rejected, ``start_window``). A goal waits until the last tick before its
-``start_stamp`` and starts there (or at the next tick if that is past), and lasts at least
+arrives (else it is rejected, ``start_window``). A goal waits for the first tick at or after its
+``start_stamp`` and starts there, from that tick's state, and lasts at least
 its ``duration`` (the planner's synchronized duration) and at least what the segment's joint
 limits need. A goal that arrives during a motion replans from the desired state at the start
 instant: position, velocity, acceleration and jerk of the old motion are the initial values
@@ -133,9 +133,10 @@ def main(robot: RobotConfig, settings: Settings) -> int:
             for s, msg in list(waiting.items()):
                 if stamp < retry_at.get(s, 0):
                     continue
-                # A goal starts from the state at the last tick before its start_stamp, never
-                # from a state further ahead: whatever its stamp says, the stream stays continuous.
-                if msg.get("start_stamp", stamp) > stamp + schedule.period_ns:
+                # A goal starts at the first tick at or after its start_stamp, from the state of
+                # that tick, never from one further ahead: the stream stays continuous whatever
+                # the stamp says (within one period of the stamp; later counts as started late).
+                if msg.get("start_stamp", stamp) > stamp:
                     continue
                 motion = motions[s]
                 start_ns = max(msg.get("start_stamp", stamp), stamp)

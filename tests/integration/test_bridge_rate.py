@@ -108,6 +108,9 @@ def test_a_2khz_command_stream_gets_one_frame_set_per_sample_and_the_rate_rule_o
             if steps.size:
                 worst = max(worst, float((steps / allowed).max()))
         assert worst <= 1.0, f"segment {s}: a joint target moved {worst:.2f} x the rate limit over some window"
+        print(f"segment {s}: {rate_hz:.0f} commands/s in, {len(mine) / (times[-1] - times[0]):.1f} frame sets/s "
+              f"out, closest {np.diff(times).min() * 1e3:.2f} ms apart, fastest joint over any window "
+              f"{worst:.3f} x r (r = {RATE_LIMIT:.2f} m/s)")
         span = times[-1] - times[0]
         assert len(mine) <= 1 + (span + tau) / T
     assert stats["events"]["coalesced"] > 0.5 * sent, stats["events"]

@@ -89,7 +89,9 @@ def test_a_valid_command_on_a_wildcard_key_is_rejected_and_puts_nothing_on_the_b
 def test_a_controller_with_stale_desired_reports_holding_in_status(net, bus):
     """kill -9 of the trajectory service: the controller holds and says holding:stale_desired, and clarke status shows it."""
     net.start("bridge")
-    net.start("controller")
+    # Measurements are stamped with their bus time: on a busy machine the bridge's receive lag
+    # alone can pass 3 samples, and the controller would report measured_timeout instead.
+    net.start("controller", measured_max_age_samples="10")
     traj = net.start("trajectory")
     bus.subscribe("clarke/demo/stats/controller/**")
     wait_for(lambda: (st := bus.stats("demo", "controller")) and st["received"].get("desired", 0) > 50, 20,

@@ -146,19 +146,28 @@ def _malformed(kind):
 def test_malformed_payloads_are_rejected_and_counted_while_the_service_keeps_running(net, bus, service, inputs):
     """Random bytes, wrong types, NaN, unknown versions, stale and replayed messages on every subscribed key are rejected by reason; the service stays up."""
     bus.subscribe("clarke/demo/**")
-    proc = net.start(service, segments="2", encoder_n="4")
+    # The paced puts take ~1 s: the controller's own freshness rule for measured (3 samples,
+    # tested elsewhere) is widened so that the older message is out of order, not stale.
+    proc = net.start(service, segments="2", encoder_n="4", measured_max_age_samples="50")
     wait_alive(bus, service)
     expected: dict[str, int] = {}
+
+    def put(key, payload):
+        # Paced: inputs that need only their latest value (the controller's, the trajectory's
+        # measured) validate the newest of a burst and drop the older ones as superseded.
+        bus.put(key, payload)
+        time.sleep(0.06)   # longer than the slowest poll (the controller polls desired every 25 ms)
     for kind in inputs:
         key = keys.external_joints_key("demo", 2, "ext") if kind == "joints" else k(2, kind)
         for reason, payload in _malformed(kind):
-            bus.put(key, payload)
+            put(key, payload)
             expected[reason] = expected.get(reason, 0) + 1
-        good = _valid(kind, 10, time.time_ns())
-        bus.put(key, good)
-        bus.put(key, good)                                   # the same message again
+        good_stamp = time.time_ns()
+        good = _valid(kind, 10, good_stamp)
+        put(key, good)
+        put(key, good)                                       # the same message again
         expected["replayed"] = expected.get("replayed", 0) + 1
-        bus.put(key, _valid(kind, 9, time.time_ns() - 10**7))  # older than the last accepted
+        put(key, _valid(kind, 9, good_stamp - 10**7))        # older than the last accepted
         expected["out_of_order"] = expected.get("out_of_order", 0) + 1
     time.sleep(0.2)
 

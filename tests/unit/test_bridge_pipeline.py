@@ -224,9 +224,10 @@ def test_a_silenced_actuator_node_is_reported_within_one_and_a_half_heartbeat_pe
             time.sleep(0.01)
         detected = time.monotonic()
         assert "silent:S1J3" in svc.stats.status
-        # From its last heartbeat, a node is reported within 1.5 periods plus one watchdog check.
+        # From its last heartbeat, a node is reported within 1.5 periods plus one watchdog check
+        # (10 ms here) and the scheduling of two threads (the receiver's and this one's).
         since_last = detected - bridge.heartbeat_s[1, 3]
-        assert since_last <= 1.5 * svc.settings.heartbeat_period_s + 0.01 + 0.01, since_last
+        assert since_last <= 1.5 * svc.settings.heartbeat_period_s + 0.01 + 0.02, since_last
         published = len(svc.outs[keys.segment_key("demo", 1, "measured")].messages)
         time.sleep(0.1)
         assert len(svc.outs[keys.segment_key("demo", 1, "measured")].messages) == published

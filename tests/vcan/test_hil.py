@@ -45,6 +45,13 @@ FLOOD_S = 30 * TS
 # The actuators integrate at a fixed step of their own; 1 ms on a host, half a sample in the
 # VM (an emulated CPU cannot run 20 PT1 nodes at a 10 ms step next to the rest of the chain).
 SIM_STEP_S = 0.001 if F == 1 else TS / 2
+# In the VM the bridge cannot take the simulated bus's feedback at the full rate (measured: with
+# feedback every sample its measurements were 1-4 s old when the controller got them, so the
+# controller stopped on stale input): there the actuators report every second sample, and the
+# controller accepts measurements up to 10 samples old. A real Linux host keeps the defaults.
+VM_SETTINGS = {} if F == 1 else {"sim_feedback_period_s": 2 * TS, "measured_max_age_samples": 10}
+# Commands follow the feedback: one per feedback period.
+COMMAND_PERIOD = VM_SETTINGS.get("sim_feedback_period_s", TS)
 GOALS = {0: (0.35, 0.3), 1: (0.3, 2.0), 2: (0.35, -1.5), 3: (0.25, 3.0)}   # bend phi [rad], plane theta [rad]
 
 
@@ -75,7 +82,7 @@ class HilSystem:
             robot_file=str(_robot_file(tmp / "robot.toml")), can_interface="socketcan", can_channel=channel,
             command_timeout_s=0.1 * F, heartbeat_period_s=HEARTBEAT, measured_timeout_s=0.1 * F,
             desired_timeout_s=0.1 * F, sim_step_s=SIM_STEP_S, max_age_s=0.5 * F, max_future_s=0.05 * F,
-            stats_period_s=0.25 * F, log_level="INFO")
+            stats_period_s=0.25 * F, log_level="INFO", **VM_SETTINGS)
         self.candump_log = tmp / "candump.log"
         self.candump_cmd = [candump, "-L", channel]
         self.start_candump()
@@ -265,7 +272,7 @@ def test_a_silenced_actuator_is_reported_within_one_and_a_half_heartbeat_periods
 
 
 def test_a_flood_of_foreign_frames_neither_crashes_the_bridge_nor_delays_its_frames(hil):
-    """cangen fills vcan0 with foreign frames at bus capacity for 30 sample times; each segment's command frames stay < 3 sample times apart."""
+    """cangen fills vcan0 with foreign frames at bus capacity for 30 sample times; each segment's command frames stay < 3 command periods apart."""
     t0 = time.time()
     # At the full capacity of a 1 Mbit/s bus, one 8-byte frame every 135 us (worst case with
     # stuffing, robot_bridge/busload.py), stretched by the time scale like everything else.
@@ -286,7 +293,7 @@ def test_a_flood_of_foreign_frames_neither_crashes_the_bridge_nor_delays_its_fra
         times = np.array([t for t, seg in sets if seg == s])
         before = np.array([t for t, seg in quiet if seg == s])
         gap_before = np.diff(before).max() if before.size > 1 else None
-        assert times.size >= 2 and np.diff(times).max() <= 3 * TS, \
+        assert times.size >= 2 and np.diff(times).max() <= 3 * COMMAND_PERIOD, \
             (s, np.diff(times).max() if times.size > 1 else None, "largest gap before the flood", gap_before)
 
 
