@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import replace
 
 import msgpack
 import numpy as np
@@ -48,6 +49,9 @@ from .limits import SegmentLimiter
 
 
 STARTUP_GRACE_S = 2.0
+#: Feedback period of the simulated bus embedded in the bridge (virtual interface), in samples,
+#: unless sim_feedback_period_s is set; actuator-sim as its own process reports every sample.
+EMBEDDED_FEEDBACK_SAMPLES = 2
 #: The send gate (Bridge._due_s): emission interval and tolerance, in sample times.
 SEND_INTERVAL, SEND_TOLERANCE = 0.7, 0.5
 
@@ -357,7 +361,13 @@ def main(robot: RobotConfig, settings: Settings) -> int:
             if settings.can_interface == "virtual":
                 sim_bus = CanBus("virtual", settings.can_channel, fd=settings.can_fd,
                                  filters=cp.acceptance_filter((cp.Kind.COMMAND,), robot_id))
-                sim = SimulatedActuators(robot, settings, sim_bus)
+                # Embedded, the simulated nodes share this process's interpreter with the bridge:
+                # at feedback every sample its receive fell seconds behind on 2 cores (measured),
+                # so by default they report every EMBEDDED_FEEDBACK_SAMPLES samples.
+                ts = settings.sample_time_s or robot.framework.sample_time_s
+                sim_settings = replace(settings, sim_feedback_period_s=settings.sim_feedback_period_s
+                                       or EMBEDDED_FEEDBACK_SAMPLES * ts)
+                sim = SimulatedActuators(robot, sim_settings, sim_bus)
                 serve_faults(svc, robot, sim)
                 threads.append(threading.Thread(target=sim.run, args=(svc.stop,), name="actuator-sim", daemon=True))
             bridge = Bridge(svc, robot, settings, segments, bus)

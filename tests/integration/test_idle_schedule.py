@@ -23,6 +23,7 @@ import pytest
 from common import keys
 from common.config import Settings
 from robot_bridge import can_protocol as cp
+from robot_bridge.bridge import EMBEDDED_FEEDBACK_SAMPLES
 
 from zenoh_harness import wait_for
 
@@ -30,7 +31,8 @@ pytestmark = pytest.mark.integration
 IDLE_S = 30.0
 SETTINGS = Settings()
 HEARTBEAT_S = SETTINGS.heartbeat_period_s
-FEEDBACK_S = SETTINGS.sim_feedback_period_s or SETTINGS.sample_time_s or 0.01    # the robot file's 10 ms
+# The simulated bus embedded in the bridge reports every EMBEDDED_FEEDBACK_SAMPLES samples.
+FEEDBACK_S = SETTINGS.sim_feedback_period_s or EMBEDDED_FEEDBACK_SAMPLES * (SETTINGS.sample_time_s or 0.01)
 NODES = [(s, j) for s in range(4) for j in range(5)]
 
 
