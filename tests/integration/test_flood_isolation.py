@@ -93,7 +93,10 @@ def test_a_flood_on_segment_0_leaves_the_other_segments_tracking_as_before(net, 
     for run, goals in (("quiet", out["goal"]), ("flood", out["back"])):
         if run == "flood":
             duration_guess = 6.0
-            flood = subprocess.Popen([sys.executable, "-c", FLOOD, net.endpoint, str(duration_guess), str(FLOOD_RATE_HZ)],
+            # At the lowest CPU priority: the flooder's own CPU (about a core) is not what is
+            # tested, the services' handling of its messages is (on 2 cores it starved them).
+            flood = subprocess.Popen(["nice", "-n", "19", sys.executable, "-c", FLOOD, net.endpoint,
+                                      str(duration_guess), str(FLOOD_RATE_HZ)],
                                      cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             time.sleep(1.0)                                    # the flood is running before the motion starts
         reply = goto(net, goals)
