@@ -48,8 +48,9 @@ SIM_STEP_S = 0.001 if F == 1 else TS / 2
 # In the VM the bridge cannot take the simulated bus's feedback at the full rate (measured: with
 # feedback every sample its measurements were 1-4 s old when the controller got them, so the
 # controller stopped on stale input): there the actuators report every second sample, and the
-# controller accepts measurements up to 10 samples old. A real Linux host keeps the defaults.
-VM_SETTINGS = {} if F == 1 else {"sim_feedback_period_s": 2 * TS, "measured_max_age_samples": 10}
+# controller accepts measurements up to 50 samples (10 s, max_age_s there) old: 2 s lags occurred.
+# A real Linux host keeps the defaults.
+VM_SETTINGS = {} if F == 1 else {"sim_feedback_period_s": 2 * TS, "measured_max_age_samples": 50}
 # Commands follow the feedback: one per feedback period.
 COMMAND_PERIOD = VM_SETTINGS.get("sim_feedback_period_s", TS)
 GOALS = {0: (0.35, 0.3), 1: (0.3, 2.0), 2: (0.35, -1.5), 3: (0.25, 3.0)}   # bend phi [rad], plane theta [rad]
