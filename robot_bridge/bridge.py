@@ -66,7 +66,7 @@ class Bridge:
         self.counters = cp.AliveCounters()
         self.checker = cp.E2EChecker()
         self.sample_time_s = settings.sample_time_s or robot.framework.sample_time_s
-        self.limiter = {s: SegmentLimiter(robot.segments[s], robot, settings.rate_limit_factor, self.sample_time_s)
+        self.limiter = {s: SegmentLimiter(robot.segments[s], robot, settings.rate_limit_factor)
                         for s in segments}
         self.last_command_s: dict[int, float | None] = {s: None for s in segments}
         self.holding = {s: False for s in segments}

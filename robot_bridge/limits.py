@@ -37,10 +37,8 @@ DEFAULT_RATE_LIMIT_FACTOR = 100.0
 class SegmentLimiter:
     """Limits for one segment; keeps the last target sent to the bus."""
 
-    def __init__(self, segment: SegmentDesign, robot: RobotConfig, rate_limit_factor: float = DEFAULT_RATE_LIMIT_FACTOR,
-                 sample_time_s: float | None = None):
+    def __init__(self, segment: SegmentDesign, robot: RobotConfig, rate_limit_factor: float = DEFAULT_RATE_LIMIT_FACTOR):
         fw = robot.framework
-        self.sample_time_s = fw.sample_time_s if sample_time_s is None else sample_time_s
         self.layout = segment.layout
         self.max_modulus_m = segment.reference_distance_m * fw.phi_max_rad
         self.joint_limit_m = np.asarray(segment.distance_m) * fw.phi_max_rad

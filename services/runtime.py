@@ -249,7 +249,6 @@ class SegmentInputs:
         self.subscribers = []
         for inbound in inbounds.values():
             inbound.polled = poll
-        for inbound in inbounds.values():
             self.subscribers.append(service.session.declare_subscriber(inbound.key, self._on_sample))
 
     def __getitem__(self, segment: int) -> Inbound:
