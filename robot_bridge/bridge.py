@@ -148,9 +148,9 @@ class Bridge:
         The interval is well below the sample time on purpose: the controller's commands come
         at the sample rate with jitter (5% of intervals under 6.5 ms in the demo), and a limit
         near that very rate makes the theoretical time drift ahead, deferring commands. Measured
-        in ``clarke demo`` (RMS tracking error of four segments, three runs each): a strict
-        ``Ts`` spacing, sample slots, or ``T`` = 0.9 ``Ts`` deferred 13-58% of the commands and
-        the loop oscillated (0.2-7 mm); ``T`` = 0.7 ``Ts``, ``tau`` = ``Ts``/2 deferred about 1%
+        in ``clarke demo`` (RMS tracking error of four segments, two to five runs each): a strict
+        ``Ts`` spacing, sample slots, or ``T`` = 0.9 ``Ts`` deferred 7-58% of the commands and
+        the loop oscillated in most runs (up to 7 mm); ``T`` = 0.7 ``Ts``, ``tau`` = ``Ts``/2 deferred about 1%
         (0.06-0.24 mm). The bus load stays far within docs/can-protocol.md's table (classic CAN
         carries 340 frame sets per second for four segments).
         """
