@@ -228,7 +228,10 @@ class SegmentInputs:
     superseded:<kind>`` without being looked at. ``min_interval_s`` (with ``latest_only``)
     leaves a queue untouched for that long after a delivery. A flood on one segment then costs
     a queue append per sample and one validation per interval, and the other segments'
-    samples wait for one drain at most.
+    samples wait for one drain at most. A sample held back that way is delivered when its
+    interval ends (by a timer thread of this input, started only for event inputs with an
+    interval), not when the next sample happens to arrive: the last sample of a burst is
+    neither late nor left uncounted.
     """
 
     POLL_CAPACITY = 64
@@ -246,6 +249,11 @@ class SegmentInputs:
         self._order = [(ib.segment, ib, self._queues[ib.key]) for ib in inbounds.values()]
         self._lock = threading.Lock()        # the queues
         self._drain_lock = threading.Lock()  # one drain at a time: validation state and on_message
+        self._wake = threading.Condition(self._lock)
+        self._wake_at = 0  # monotonic ns of the earliest held-back queue's end of interval, 0: none
+        if self._min_interval_ns and not poll:
+            threading.Thread(target=self._held_back_loop, name=f"{service.name}-{kind}-held",
+                             daemon=True).start()
         self.subscribers = []
         for inbound in inbounds.values():
             inbound.polled = poll
@@ -281,7 +289,9 @@ class SegmentInputs:
             mono = time.monotonic_ns() if self._min_interval_ns else 0
             for segment, inbound, queue in self._order:
                 if mono and mono < self._not_before[inbound.key]:
-                    continue  # delivered less than min_interval ago: the samples wait (bounded)
+                    if queue and not self.polled:  # delivered less than min_interval ago: wait (bounded)
+                        self._hold_until(self._not_before[inbound.key])
+                    continue
                 with self._lock:
                     if not queue:
                         continue
@@ -309,6 +319,32 @@ class SegmentInputs:
                     if msg is not None:
                         self._deliver(segment, msg, now)
             return count
+
+    def _hold_until(self, mono_ns: int) -> None:
+        with self._wake:
+            if not self._wake_at or mono_ns < self._wake_at:
+                self._wake_at = mono_ns
+                self._wake.notify()
+
+    def _held_back_loop(self) -> None:
+        """Drain once the earliest held-back queue's interval has ended."""
+        stop = self.service.stop
+        self.service.make_realtime()
+        while not stop.is_set():
+            with self._wake:
+                while not self._wake_at and not stop.is_set():
+                    self._wake.wait(0.5)
+                delay = (self._wake_at - time.monotonic_ns()) * 1e-9
+                if delay > 0:
+                    self._wake.wait(delay)
+                    continue  # woken early by an earlier deadline, or the time is up: look again
+                self._wake_at = 0
+            if stop.is_set():
+                return
+            try:
+                self._drain()
+            except Exception:  # never let the timer die
+                self.service.log_exception_limited(f"draining held-back {self.kind}")
 
     def _accept(self, inbound: Inbound, payload: bytes, now: int, skipped: int = 0) -> dict | None:
         try:
