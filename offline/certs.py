@@ -1,0 +1,278 @@
+"""TLS certificates and user/password files for Zenoh links, for tests and a first deployment.
+
+Zenoh's TLS link (rustls) checks more than ``openssl req -x509`` gives by default: the peer's
+certificate must name the address dialled (``tls/127.0.0.1:<port>`` needs ``IP:127.0.0.1`` in
+the subject alternative names; the common name is not looked at), must carry the extended key
+usage of its role, and must chain to the configured root. With mutual TLS every process is
+both: the router presents its certificate as a listener (serverAuth) and a bridge or service
+presents its own as a connector (clientAuth), and the router may also connect to another router.
+So every host certificate here gets both usages and the loopback names, and one test CA signs
+them all.
+
+The private keys are written unencrypted (Zenoh reads a plain PEM file) and only their owner
+may read them; for the same reason ``read_credentials`` refuses a password file that others
+can read, instead of sending a password that is no longer secret. Nothing is overwritten unless
+asked: replacing a CA silently would lock out every host that still has the old one.
+
+This is material for tests and for getting a first deployment running, not a PKI: no
+revocation, no key rotation, the CA key lies next to the certificates it signed. Move
+``ca.key`` off the machines once the host certificates are made.
+"""
+
+from __future__ import annotations
+
+import datetime
+import ipaddress
+import os
+import re
+import secrets
+import stat
+import tempfile
+from pathlib import Path
+
+from cryptography import x509
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+from common.errors import ClarkeError
+
+# One DNS label (RFC 1123): it is also the file name stem, so no dots, slashes or leading dash.
+_LABEL = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?")
+_USER = re.compile(r"[a-z][a-z0-9-]*")
+_KEY_MODE, _CERT_MODE, _DIR_MODE = 0o600, 0o644, 0o700
+# Backdate the start a little: a host whose clock is a few minutes behind the one that made
+# the certificate would otherwise reject it as "not yet valid".
+_BACKDATE = datetime.timedelta(minutes=5)
+_MAX_CRED_BYTES = 4096
+
+
+def _is_dns_name(name: str) -> bool:
+    return 0 < len(name) <= 253 and all(_LABEL.fullmatch(label) for label in name.split("."))
+
+
+def _san_entry(name: str) -> x509.GeneralName:
+    """An address becomes an IP entry (rustls matches an IP endpoint only against those), anything else DNS."""
+    try:
+        return x509.IPAddress(ipaddress.ip_address(name))
+    except ValueError:
+        pass
+    if not _is_dns_name(name):
+        raise ClarkeError(f"subject alternative name {name!r} is neither an IP address nor a DNS name")
+    return x509.DNSName(name.lower())
+
+
+def _make_dir(out: Path) -> None:
+    if not out.exists():
+        out.mkdir(parents=True, mode=_DIR_MODE)
+        out.chmod(_DIR_MODE)  # mkdir's mode is filtered by the umask
+    elif not out.is_dir():
+        raise ClarkeError(f"{out} exists and is not a directory")
+
+
+def _refuse_existing(paths: list[Path], overwrite: bool) -> None:
+    """Checked for every file before the first is written, so a refusal leaves nothing half made."""
+    if overwrite:
+        return
+    existing = [p for p in paths if p.exists() or p.is_symlink()]
+    if existing:
+        raise ClarkeError(f"{existing[0]} exists ({len(existing)} of the files to write do); "
+                          "pass overwrite=True to replace them")
+
+
+def _write(path: Path, data: bytes, mode: int) -> None:
+    """Write through a temporary file in the same directory: the file has its final mode before
+    it holds a key (never briefly world-readable under a loose umask) and a reader never sees half."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), mode)
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+def _key_pem(key: ec.EllipticCurvePrivateKey) -> bytes:
+    return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                             serialization.NoEncryption())
+
+
+def _cert_pem(cert: x509.Certificate) -> bytes:
+    return cert.public_bytes(serialization.Encoding.PEM)
+
+
+def _builder(subject: str, issuer: x509.Name, public_key, days: int, now: datetime.datetime) -> x509.CertificateBuilder:
+    return (x509.CertificateBuilder()
+            .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject)]))
+            .issuer_name(issuer)
+            .public_key(public_key)
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(now - _BACKDATE)
+            .not_valid_after(now + datetime.timedelta(days=days))
+            .add_extension(x509.SubjectKeyIdentifier.from_public_key(public_key), critical=False))
+
+
+def _sans(host: str, extra: list[str]) -> list[x509.GeneralName]:
+    if isinstance(extra, str):  # a bare string would be split into one SAN per character
+        raise ClarkeError(f"host {host}: the extra names must be a list, got the string {extra!r}")
+    entries: list[x509.GeneralName] = []
+    for name in [host, "localhost", "127.0.0.1", *extra]:
+        entry = _san_entry(name)
+        if entry not in entries:
+            entries.append(entry)
+    return entries
+
+
+def make_certs(out: str | Path, hosts: dict[str, list[str]], days: int = 825,
+               ca_name: str = "clarke-framework test CA", overwrite: bool = False) -> dict[str, dict[str, Path]]:
+    """Make a CA and one certificate per host in ``out``: ``ca.pem``/``ca.key``, ``<host>.pem``/``<host>.key``.
+
+    ``hosts`` maps each host name (one DNS label, used as CN, as SAN and as file name) to extra
+    subject alternative names: addresses (IPv4 or IPv6) become IP entries, other names DNS
+    entries. Every host certificate also names ``localhost`` and ``127.0.0.1`` so the same file
+    serves loopback tests. The default 825 days is the longest validity some TLS clients
+    accept for a leaf certificate. Keys are EC P-256.
+
+    Returns ``{"ca": {"cert": path, "key": path}, "<host>": {"cert": ..., "key": ...}, ...}``.
+    """
+    out = Path(out)
+    if days < 1:
+        raise ClarkeError(f"days must be >= 1, got {days}")
+    if not hosts:
+        raise ClarkeError("hosts is empty: name at least one host to make a certificate for")
+    for host in hosts:
+        if not isinstance(host, str) or not _LABEL.fullmatch(host):
+            raise ClarkeError(f"host name {host!r} is not a valid DNS label (letters, digits, '-', "
+                              "at most 63, not starting or ending with '-')")
+        if host.lower() == "ca":
+            raise ClarkeError("host name 'ca' would overwrite the CA's own files; choose another name")
+    if len({h.lower() for h in hosts}) != len(hosts):
+        raise ClarkeError(f"host names differ only in case: {sorted(hosts)}")
+    # Parse every SAN before writing anything.
+    sans = {host: _sans(host, extra) for host, extra in hosts.items()}
+
+    paths = {name: {"cert": out / f"{name}.pem", "key": out / f"{name}.key"} for name in ["ca", *hosts]}
+    _refuse_existing([p for pair in paths.values() for p in pair.values()], overwrite)
+    _make_dir(out)
+
+    now = datetime.datetime.now(datetime.timezone.utc)
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_subject = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, ca_name)])
+    ca_cert = (_builder(ca_name, ca_subject, ca_key.public_key(), days, now)
+               # path_length=0: this CA signs hosts only, never another CA.
+               .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+               .add_extension(x509.KeyUsage(digital_signature=False, content_commitment=False,
+                                            key_encipherment=False, data_encipherment=False,
+                                            key_agreement=False, key_cert_sign=True, crl_sign=True,
+                                            encipher_only=False, decipher_only=False), critical=True)
+               .sign(ca_key, hashes.SHA256()))
+    _write(paths["ca"]["key"], _key_pem(ca_key), _KEY_MODE)
+    _write(paths["ca"]["cert"], _cert_pem(ca_cert), _CERT_MODE)
+
+    ca_ski = ca_cert.extensions.get_extension_for_class(x509.SubjectKeyIdentifier).value
+    for host in hosts:
+        key = ec.generate_private_key(ec.SECP256R1())
+        cert = (_builder(host, ca_subject, key.public_key(), days, now)
+                .add_extension(x509.SubjectAlternativeName(sans[host]), critical=False)
+                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+                # An ECDSA key only signs the handshake: digitalSignature, no keyEncipherment.
+                .add_extension(x509.KeyUsage(digital_signature=True, content_commitment=False,
+                                             key_encipherment=False, data_encipherment=False,
+                                             key_agreement=False, key_cert_sign=False, crl_sign=False,
+                                             encipher_only=False, decipher_only=False), critical=True)
+                .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
+                                                      ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
+                .add_extension(x509.AuthorityKeyIdentifier.from_issuer_subject_key_identifier(ca_ski),
+                               critical=False)
+                .sign(ca_key, hashes.SHA256()))
+        _write(paths[host]["key"], _key_pem(key), _KEY_MODE)
+        _write(paths[host]["cert"], _cert_pem(cert), _CERT_MODE)
+    return paths
+
+
+def _check_user(user) -> None:
+    if not isinstance(user, str) or ":" in user or "\n" in user or "\r" in user:
+        raise ClarkeError(f"user name {user!r} is refused: ':' and line breaks would break the "
+                          "user:password line")
+    if not _USER.fullmatch(user):
+        raise ClarkeError(f"user name {user!r} is refused: use [a-z][a-z0-9-]* (a lowercase letter, "
+                          "then lowercase letters, digits, '-')")
+
+
+def make_credentials(out: str | Path, users: list[str], overwrite: bool = False) -> dict[str, Path]:
+    """Make a random password per user: ``<out>/users/<user>.cred`` and the router's ``dictionary.txt``.
+
+    Each ``.cred`` file holds the one ``user:password`` line that user's process reads with
+    ``read_credentials``; ``dictionary.txt`` holds all of them and is what the router's
+    ``transport/auth/usrpwd/dictionary_file`` points at. All are mode 0600.
+
+    Returns ``{"<user>": cred path, ..., "dictionary.txt": dictionary path}`` (the dictionary's
+    key contains a dot, which no user name can, so it never collides with a user).
+    """
+    if isinstance(users, str):
+        raise ClarkeError(f"users must be a list of names, got the string {users!r}")
+    if not users:
+        raise ClarkeError("users is empty: name at least one user")
+    for user in users:
+        _check_user(user)
+    if len(set(users)) != len(users):
+        raise ClarkeError(f"user names repeat: {users}")
+    folder = Path(out) / "users"
+    paths: dict[str, Path] = {user: folder / f"{user}.cred" for user in users}
+    paths["dictionary.txt"] = folder / "dictionary.txt"
+    _refuse_existing(list(paths.values()), overwrite)
+    _make_dir(Path(out))
+    _make_dir(folder)
+
+    # token_urlsafe uses [A-Za-z0-9_-] only: never a ':' or a line break inside the password.
+    lines = {user: f"{user}:{secrets.token_urlsafe(24)}\n" for user in users}
+    for user, line in lines.items():
+        _write(paths[user], line.encode(), _KEY_MODE)
+    _write(paths["dictionary.txt"], "".join(lines.values()).encode(), _KEY_MODE)
+    return paths
+
+
+def read_credentials(path: str | Path) -> tuple[str, str]:
+    """Read ``(user, password)`` from a ``.cred`` file, refusing one that others may read or that is malformed.
+
+    The file is opened first and then examined through the open descriptor, so the checks
+    apply to the file actually read (not to one swapped in between); ``O_NONBLOCK`` keeps a
+    FIFO put in its place from blocking the open.
+    """
+    path = Path(path)
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    except OSError as e:
+        raise ClarkeError(f"{path}: cannot open the credentials file: {e.strerror}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise ClarkeError(f"{path} is not a regular file; point to the .cred file made by make_credentials")
+        mode = stat.S_IMODE(st.st_mode)
+        if mode & 0o077:
+            raise ClarkeError(f"{path} is accessible by group or others (mode {mode:04o}): the password "
+                              f"in it is not secret; run `chmod 600 {path}`")
+        data = b""
+        while len(data) <= _MAX_CRED_BYTES:
+            chunk = os.read(fd, _MAX_CRED_BYTES + 1 - len(data))
+            if not chunk:
+                break
+            data += chunk
+    finally:
+        os.close(fd)
+    malformed = f"{path} is malformed: expected exactly one line `user:password`"
+    if len(data) > _MAX_CRED_BYTES:
+        raise ClarkeError(f"{malformed}, the file is longer than {_MAX_CRED_BYTES} bytes")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ClarkeError(f"{malformed}, the file is not UTF-8 text") from None
+    line = text[:-1] if text.endswith("\n") else text
+    user, sep, password = line.partition(":")
+    if not sep or any(c in line for c in "\r\n") or ":" in password or not password or password.strip() != password:
+        raise ClarkeError(malformed)
+    if not _USER.fullmatch(user):
+        raise ClarkeError(f"{malformed}, user {user!r} is not [a-z][a-z0-9-]*")
+    return user, password
