@@ -40,16 +40,20 @@ works) and runs until SIGTERM or SIGINT. In-process: :class:`DelayProxy` runs th
 loop in a daemon thread. One asyncio loop serves every connection; a direction is a queue
 and at most one timer, never a thread.
 
-Measured (:func:`measure_overhead`, proxy as its own process at delay 0, loopback, 2 vCPUs,
-Linux 6.18, CPython 3.11):
+Measured (:func:`measure_overhead`, the proxy as its own process at delay 0; loopback, 2
+vCPUs shared with other engineers' runs (load average 1-3), Linux 6.18, CPython 3.11; the
+ranges are over 8 runs):
 
-* added latency of a 64-byte round trip (1000 round trips): direct p50 37 us / p99 67 us,
-  through the proxy p50 143 us / p99 246 us, i.e. about 105 us p50 / 180 us p99 added per
-  round trip (two passes through the proxy);
-* timer granularity: the event loop sleeps in whole milliseconds (epoll), so a chunk is
-  released up to ~1 ms after its due time; at ``delay_ms=20`` a round trip takes 40-42 ms;
-* CPU: 2.6 ms of proxy CPU per MB forwarded in bulk (about 390 MB/s of one CPU, one
-  direction, 256 KiB reads).
+* 64-byte round trips (1000 after 20 warm-up): direct p50 18-32 us, through the proxy p50
+  143-181 us, so the proxy adds about 125-160 us per round trip (two passes) at the median.
+  p99: direct 34-130 us, through the proxy 240-320 us on a quiet host and 0.5-1.3 ms with
+  the load at 2.5-3 (once 12 ms): the proxy is a Python process waiting for a CPU like any
+  other, so its tail follows the host's load;
+* release timing: the loop sleeps in whole milliseconds (epoll), so a chunk goes out up to
+  ~1 ms after it is due, never before. At ``--delay-ms 20`` (200 round trips, 4 runs) min
+  40.4 ms, p50 40.8-40.9 ms, p99 43-45 ms;
+* CPU: 0.9-2.5 ms of the proxy's CPU per MB forwarded in bulk, one direction, at 240-900
+  MB/s; fewer when it falls behind (its reads then return more bytes per call).
 """
 
 from __future__ import annotations
@@ -170,9 +174,8 @@ class _Pipe:
         if proxy.blackhole or self.dst_paused or self.dst is None or self.dst.transport is None:
             return
         now = proxy.loop.time()
-        due = max(now, self.floor)
         chunks, end = [], None
-        while self.queue and max(self.queue[0][1], self.floor) <= due:
+        while self.queue and max(self.queue[0][1], self.floor) <= now:
             t_read, _, data = self.queue.popleft()
             if not isinstance(data, bytes):
                 end = data
@@ -344,6 +347,7 @@ class _Proxy:
         self.control_address: tuple[str, int] | None = None
         self._servers: list[asyncio.AbstractServer] = []
         self._control_writers: set[asyncio.StreamWriter] = set()
+        self._control_tasks: set[asyncio.Task] = set()
 
     async def open(self) -> None:
         self.loop = asyncio.get_running_loop()
@@ -373,8 +377,22 @@ class _Proxy:
         for server in self._servers:
             await server.wait_closed()
         self._servers.clear()
+        # Control handlers end by themselves once their sockets are aborted (cancelling them
+        # trips asyncio's streams callback in 3.11); the dials still waiting for a heal are
+        # cancelled. The loop is the proxy's own, so every other task on it is one of those.
+        handlers = set(self._control_tasks)
+        dials = [t for t in asyncio.all_tasks() if t is not asyncio.current_task() and t not in handlers]
+        for task in dials:
+            task.cancel()
+        await asyncio.gather(*handlers, *dials, return_exceptions=True)
 
     def state(self) -> dict:
+        """Settings and counters: every control reply.
+
+        ``bytes_to_upstream`` / ``bytes_from_upstream`` count bytes handed to the other side
+        (not the ones still held, which are ``queued_bytes``); ``max_queued_delay_ms`` is the
+        longest any chunk stayed in the proxy since it started, partitions included.
+        """
         return {
             "ok": True,
             "listen": _fmt(self.listen_address) if self.listen_address else None,
@@ -437,6 +455,7 @@ class _Proxy:
 
     async def _serve_control(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         self._control_writers.add(writer)
+        self._control_tasks.add(asyncio.current_task())
         try:
             while line := await reader.readline():
                 try:
@@ -449,6 +468,7 @@ class _Proxy:
             pass
         finally:
             self._control_writers.discard(writer)
+            self._control_tasks.discard(asyncio.current_task())
             writer.close()
 
 

@@ -10,6 +10,7 @@ import select
 import signal
 import socket
 import statistics
+import struct
 import subprocess
 import sys
 import threading
@@ -260,6 +261,36 @@ def test_reset_closes_open_connections_and_new_ones_work(make_proxy):
     assert proxy.stats()["connections_total"] == 2
 
 
+def test_a_client_reset_reaches_the_upstream_behind_its_bytes(make_proxy):
+    """An abortive close (RST) travels the delayed queue too: the upstream reads the data, then the reset."""
+    outcome = {}
+    with socket.create_server((HOST, 0)) as upstream:
+        def record():
+            conn, _ = upstream.accept()
+            data = b""
+            with conn:
+                try:
+                    while part := conn.recv(4096):
+                        data += part
+                    outcome["end"] = "fin"
+                except ConnectionResetError:
+                    outcome["end"] = "rst"
+            outcome["data"] = data
+
+        reader = threading.Thread(target=record)
+        reader.start()
+        proxy = make_proxy(upstream=(HOST, upstream.getsockname()[1]), delay_ms=30)
+        sock = _connect(proxy.listen_address[1])
+        _wait_for(lambda: proxy.stats()["connections_open"] == 1)
+        time.sleep(0.05)  # the upstream is dialled
+        sock.sendall(b"before the crash")
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+        sock.close()
+        reader.join(timeout=5)
+    assert outcome == {"end": "rst", "data": b"before the crash"}
+    _wait_for(lambda: proxy.stats()["connections_open"] == 0)
+
+
 def test_unreachable_upstream_resets_the_client(make_proxy):
     with socket.socket() as unused:
         unused.bind((HOST, 0))
@@ -344,7 +375,7 @@ def _run(*args: str, timeout: float = 10) -> subprocess.CompletedProcess:
 def test_bad_arguments_exit_2_naming_the_argument(args, names):
     result = _run(*args)
     assert result.returncode == 2
-    assert f"argument {names}" in result.stderr or names in result.stderr, result.stderr
+    assert names in result.stderr, result.stderr
     assert result.stdout == ""
 
 
