@@ -34,7 +34,8 @@ def cmd_demo(args) -> int:
     from offline.demo import run_demo
 
     summary = run_demo(args.out, seed=args.seed, robot_file=args.robot, settle_s=args.settle,
-                       can_interface=args.can_interface, can_channel=args.can_channel, progress=_out)
+                       can_interface=args.can_interface, can_channel=args.can_channel, progress=_out,
+                       hosts=args.hosts, security=args.security)
     if not summary["overall"]["all_within_limits"]:
         _out("FAILED: a segment exceeded v_max or a_max (see summary.json)")
         return 1
@@ -111,14 +112,17 @@ def _add_settings_flags(p: argparse.ArgumentParser) -> None:
                    help="Zenoh endpoint to connect to (repeatable; default tcp/127.0.0.1:7447)")
     g.add_argument("--listen", dest="zenoh_listen", action="append", help="Zenoh endpoint to listen on (repeatable)")
     g.add_argument("--zenoh-config", dest="zenoh_config", help="Zenoh JSON5 config file, applied first")
+    g.add_argument("--router-connect", dest="zenoh_router_connect", action="append",
+                   help="router: another router's endpoint to link to (repeatable)")
+    g.add_argument("--security", choices=("off", "on"), help="security profile (docs/security.md; default off)")
     g.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
                    help="any other setting, e.g. --set measured_timeout_s=0.2 (repeatable)")
 
 
 def _settings_cli(args) -> dict:
-    cli = {k: getattr(args, k, None) for k in ("robot_file", "robot", "segments", "zenoh_mode",
-                                               "zenoh_connect", "zenoh_listen", "zenoh_config")}
-    for k in ("zenoh_connect", "zenoh_listen"):
+    cli = {k: getattr(args, k, None) for k in ("robot_file", "robot", "segments", "zenoh_mode", "zenoh_connect",
+                                               "zenoh_listen", "zenoh_config", "zenoh_router_connect", "security")}
+    for k in ("zenoh_connect", "zenoh_listen", "zenoh_router_connect"):
         if cli[k]:
             cli[k] = ",".join(cli[k])
     for item in getattr(args, "overrides", []):
@@ -242,6 +246,26 @@ def cmd_goto(args) -> int:
     return 0 if reply.get("ok") else 1
 
 
+def cmd_certs(args) -> int:
+    from common.security import ROLES, acl
+
+    if args.print_acl:
+        _out(json.dumps(acl(args.print_acl, args.router or ["robot", "ops"]), indent=2))
+        return 0
+    from offline.certs import make_certs, make_credentials
+
+    hosts: dict[str, list[str]] = {}
+    for spec in args.host or ["robot", "ops", "view"]:
+        name, _, names = spec.partition("=")
+        hosts[name.strip()] = [n.strip() for n in names.split(",") if n.strip()]
+    made = make_certs(args.out, hosts, days=args.days, overwrite=args.overwrite)
+    users = make_credentials(args.out, list(ROLES), overwrite=args.overwrite)
+    _out(f"wrote to {args.out}: CA (ca.pem, ca.key: keep ca.key off the robots), host certificates "
+         f"{', '.join(h for h in made if h != 'ca')}, credentials users/<role>.cred for {', '.join(ROLES)}, "
+         f"and the routers' users/dictionary.txt ({len(users) - 1} users)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="clarke", description=__doc__.splitlines()[0])
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -265,6 +289,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--can-interface", choices=("virtual", "socketcan"), default="virtual",
                    help="virtual: simulated bus inside the bridge; socketcan: actuator-sim process on --can-channel")
     s.add_argument("--can-channel", default="vcan0")
+    s.add_argument("--hosts", type=int, choices=(1, 3), default=1,
+                   help="1: every process on loopback; 3: robot, ops and view hosts as network namespaces (root)")
+    s.add_argument("--security", choices=("off", "on"), default="off",
+                   help="on: users, access control and mutual TLS between routers (docs/security.md)")
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("plot", help="draw the figures and summary of a recording")
@@ -317,6 +345,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default=None, help="file to write (default stdout)")
     s.set_defaults(func=cmd_dbc)
 
+    s = sub.add_parser("certs", help="a CA, host certificates and per-role credentials for the security profile")
+    s.add_argument("--out", help="folder to write (created, mode 0700)")
+    s.add_argument("--host", action="append", metavar="NAME[=ADDR,...]",
+                   help="a host to certify, with its addresses or DNS names (repeatable; default robot, ops, view)")
+    s.add_argument("--days", type=int, default=825, help="validity of the certificates (default 825)")
+    s.add_argument("--overwrite", action="store_true", help="replace existing files (a new CA: every host needs new ones)")
+    s.add_argument("--print-acl", metavar="ROBOT", help="print the routers' access control for ROBOT as JSON, write nothing")
+    s.add_argument("--router", action="append", help="with --print-acl: a router's certificate name (repeatable)")
+    s.set_defaults(func=cmd_certs)
+
     s = sub.add_parser("goto", help="ask the planner to move segments to goals (synchronized)")
     s.add_argument("--clarke", nargs=3, action="append", metavar=("SEG", "RE", "IM"),
                    help="goal in Clarke coordinates [m]")
@@ -334,6 +372,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "certs" and not args.out and not args.print_acl:
+        build_parser().error("certs: give --out DIR (or --print-acl ROBOT)")
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:

@@ -53,6 +53,15 @@ class Settings:
     zenoh_listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
     zenoh_config: str | None = None
     zenoh_multicast_scouting: bool = False
+    zenoh_router_connect: tuple[str, ...] = ()  # router: the other routers it links to
+    # [security] (docs/security.md; the file key of ``security`` is ``mode``)
+    security: str = "off"                     # "on": clients of an authenticating, access-controlled router
+    security_credentials_file: str | None = None  # this process's ``user:password`` (mode 0600)
+    security_dictionary_file: str | None = None   # router: every user's ``user:password`` (mode 0600)
+    security_ca_file: str | None = None       # TLS: the deployment's CA certificate
+    security_cert_file: str | None = None     # TLS: this host's certificate ...
+    security_key_file: str | None = None      # ... and private key (mode 0600)
+    security_routers: tuple[str, ...] = ()    # router: certificate common names of the routers it trusts
     # [services]
     sample_time_s: float | None = None        # default: the robot file's framework.sample_time_s
     measured_timeout_s: float = 0.1           # controller stops commanding after this silence
@@ -97,12 +106,16 @@ class Settings:
         return parse_segments(self.segments, count)
 
 
-_SECTIONS = {"zenoh": {"zenoh_mode", "zenoh_connect", "zenoh_listen", "zenoh_config", "zenoh_multicast_scouting"}}
-_SECTIONS["services"] = {f.name for f in fields(Settings)} - _SECTIONS["zenoh"] - {"robot_file", "robot"}
+_SECTIONS = {"zenoh": {"zenoh_mode", "zenoh_connect", "zenoh_listen", "zenoh_config", "zenoh_multicast_scouting",
+                       "zenoh_router_connect"},
+             "security": {f.name for f in fields(Settings) if f.name.startswith("security")}}
+_SECTIONS["services"] = ({f.name for f in fields(Settings)} - _SECTIONS["zenoh"] - _SECTIONS["security"]
+                         - {"robot_file", "robot"})
 
 #: Settings with a flag of their own; every other one is ``--set NAME=VALUE``.
 FLAGS = {"robot_file": "--robot-file", "robot": "--robot", "segments": "--segments", "zenoh_mode": "--zenoh-mode",
-         "zenoh_connect": "--connect", "zenoh_listen": "--listen", "zenoh_config": "--zenoh-config"}
+         "zenoh_connect": "--connect", "zenoh_listen": "--listen", "zenoh_config": "--zenoh-config",
+         "zenoh_router_connect": "--router-connect", "security": "--security"}
 
 #: Zenoh 1.x link protocols, and whether their address ends in ``:<port>``.
 ZENOH_PROTOCOLS = {"tcp": True, "udp": True, "tls": True, "quic": True, "ws": True,
@@ -137,7 +150,7 @@ INT_RANGES = {"planner_seed": (0, None), "plant_seed": (0, None), "encoder_n": (
               "can_robot_id": (-1, 255), "realtime_priority": (0, 99)}
 #: Settings that take one of a few words.
 CHOICES = {"zenoh_mode": ZENOH_MODES, "planner_source": ("command", "sampler"), "encoder_target": ("goal", "desired"),
-           "can_interface": ("virtual", "socketcan")}
+           "can_interface": ("virtual", "socketcan"), "security": ("off", "on")}
 
 
 def parse_segments(spec: str, count: int, name: str = "segments") -> list[int]:
@@ -275,14 +288,16 @@ def _check(s: Settings, label=None) -> Settings:
     levels = [n for n in logging.getLevelNamesMapping() if n not in ("WARN", "FATAL", "NOTSET")]
     if s.log_level.upper() not in logging.getLevelNamesMapping():
         raise ConfigError(f"{label('log_level')} must be one of {', '.join(levels)} (any case), got {s.log_level!r}")
-    for name in ("zenoh_connect", "zenoh_listen"):
+    for name in ("zenoh_connect", "zenoh_listen", "zenoh_router_connect"):
         for endpoint in getattr(s, name):
             try:
                 check_endpoint(endpoint, listen=name == "zenoh_listen")
             except ValueError as exc:
                 raise ConfigError(f"{label(name)}: {exc}") from None
-    if s.zenoh_config and not Path(s.zenoh_config).is_file():
-        raise ConfigError(f"{label('zenoh_config')}: no such file {s.zenoh_config!r}")
+    for name in ("zenoh_config", "security_credentials_file", "security_dictionary_file", "security_ca_file",
+                 "security_cert_file", "security_key_file"):
+        if getattr(s, name) and not Path(getattr(s, name)).is_file():
+            raise ConfigError(f"{label(name)}: no such file {getattr(s, name)!r}")
     try:
         parse_nodes(s.sim_silence)
     except ValueError as exc:
@@ -364,8 +379,12 @@ def _file_layer(data: dict, source: str) -> tuple[dict[str, Any], dict[str, str]
             raise ConfigError(f"{source}: [{section}] must be a table")
         for key, value in table.items():
             name = key if key in names else f"zenoh_{key}" if section == "zenoh" else key
+            if section == "security":
+                name = "security" if key == "mode" else f"security_{key}"
             if name not in names:
-                known = sorted(n.removeprefix("zenoh_") if section == "zenoh" else n for n in names)
+                known = sorted(n.removeprefix("zenoh_") if section == "zenoh" else
+                               ("mode" if n == "security" else n.removeprefix("security_")) if section == "security"
+                               else n for n in names)
                 raise ConfigError(f"{source}: unknown key {key!r} in [{section}]{_did_you_mean(key, known)}")
             origins[name] = f"{source} [{section}] {key}"
             out[name] = _convert(name, value, f"{name} ({origins[name]})")

@@ -26,7 +26,6 @@ import ipaddress
 import os
 import re
 import secrets
-import stat
 import tempfile
 from pathlib import Path
 
@@ -36,15 +35,14 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from common.errors import ClarkeError
+from common.security import USER_NAME as _USER, read_credentials  # noqa: F401  (re-exported)
 
 # One DNS label (RFC 1123): it is also the file name stem, so no dots, slashes or leading dash.
 _LABEL = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?")
-_USER = re.compile(r"[a-z][a-z0-9-]*")
 _KEY_MODE, _CERT_MODE, _DIR_MODE = 0o600, 0o644, 0o700
 # Backdate the start a little: a host whose clock is a few minutes behind the one that made
 # the certificate would otherwise reject it as "not yet valid".
 _BACKDATE = datetime.timedelta(minutes=5)
-_MAX_CRED_BYTES = 4096
 
 
 def _is_dns_name(name: str) -> bool:
@@ -232,47 +230,3 @@ def make_credentials(out: str | Path, users: list[str], overwrite: bool = False)
         _write(paths[user], line.encode(), _KEY_MODE)
     _write(paths["dictionary.txt"], "".join(lines.values()).encode(), _KEY_MODE)
     return paths
-
-
-def read_credentials(path: str | Path) -> tuple[str, str]:
-    """Read ``(user, password)`` from a ``.cred`` file, refusing one that others may read or that is malformed.
-
-    The file is opened first and then examined through the open descriptor, so the checks
-    apply to the file actually read (not to one swapped in between); ``O_NONBLOCK`` keeps a
-    FIFO put in its place from blocking the open.
-    """
-    path = Path(path)
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
-    except OSError as e:
-        raise ClarkeError(f"{path}: cannot open the credentials file: {e.strerror}") from None
-    try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            raise ClarkeError(f"{path} is not a regular file; point to the .cred file made by make_credentials")
-        mode = stat.S_IMODE(st.st_mode)
-        if mode & 0o077:
-            raise ClarkeError(f"{path} is accessible by group or others (mode {mode:04o}): the password "
-                              f"in it is not secret; run `chmod 600 {path}`")
-        data = b""
-        while len(data) <= _MAX_CRED_BYTES:
-            chunk = os.read(fd, _MAX_CRED_BYTES + 1 - len(data))
-            if not chunk:
-                break
-            data += chunk
-    finally:
-        os.close(fd)
-    malformed = f"{path} is malformed: expected exactly one line `user:password`"
-    if len(data) > _MAX_CRED_BYTES:
-        raise ClarkeError(f"{malformed}, the file is longer than {_MAX_CRED_BYTES} bytes")
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError:
-        raise ClarkeError(f"{malformed}, the file is not UTF-8 text") from None
-    line = text[:-1] if text.endswith("\n") else text
-    user, sep, password = line.partition(":")
-    if not sep or any(c in line for c in "\r\n") or ":" in password or not password or password.strip() != password:
-        raise ClarkeError(malformed)
-    if not _USER.fullmatch(user):
-        raise ClarkeError(f"{malformed}, user {user!r} is not [a-z][a-z0-9-]*")
-    return user, password

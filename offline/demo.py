@@ -13,6 +13,7 @@ open-loop column of Fig. 9 comes from the offline PT1 model on the same motion.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -43,14 +44,18 @@ def _free_port() -> int:
 
 
 class _Procs:
-    def __init__(self, env: dict, logs: Path, progress):
+    """The demo's processes, each on its host (a network namespace of ``hosts``, or this one)."""
+
+    def __init__(self, env: dict, logs: Path, progress, placement: "Placement | None" = None):
         self.env, self.logs, self.progress = env, logs, progress
+        self.placement = placement or Placement()
         self.procs: list[tuple[str, subprocess.Popen]] = []
 
     def start(self, name: str, *args: str, **env) -> subprocess.Popen:
         log = open(self.logs / f"{name}.log", "w")
-        proc = subprocess.Popen([sys.executable, "-m", "cli.main", "run", name, *args],
-                                env={**self.env, **env}, stdout=log, stderr=subprocess.STDOUT)
+        argv = self.placement.argv(name, [sys.executable, "-m", "cli.main", "run", name, *args])
+        proc = subprocess.Popen(argv, env={**self.env, **self.placement.env(name), **env}, stdout=log,
+                                stderr=subprocess.STDOUT)
         self.procs.append((name, proc))
         return proc
 
@@ -75,14 +80,111 @@ class _Procs:
         return took
 
 
-def _wait_services(robot, settings, names: list[str], timeout: float, procs: _Procs, progress) -> None:
+class Placement:
+    """Where each process runs and how it reaches Zenoh: one host on loopback (the default).
+
+    ``env(name)``: the settings of process ``name`` (endpoints, security profile);
+    ``argv(name, argv)``: its command line (prefixed to enter its host's namespace);
+    ``tool(name, argv)``: a one-shot command (``clarke status``/``goto``) as ``name``'s role.
+    """
+
+    def __init__(self, endpoint: str = "", security_dir: Path | None = None):
+        self.endpoint, self.security_dir = endpoint, security_dir
+
+    def env(self, name: str) -> dict:
+        out = {"CLARKE_ZENOH_CONNECT": self.endpoint}
+        if name == "router":
+            out["CLARKE_ZENOH_LISTEN"] = self.endpoint
+        return {**out, **self._security_env(name)}
+
+    def _security_env(self, name: str, host: str | None = None) -> dict:
+        if self.security_dir is None:
+            return {"CLARKE_SECURITY": "off"}
+        from common.security import role_of
+
+        d = self.security_dir
+        out = {"CLARKE_SECURITY": "on", "CLARKE_SECURITY_CREDENTIALS_FILE": str(d / "users" / f"{role_of(name)}.cred"),
+               "CLARKE_SECURITY_CA_FILE": str(d / "ca.pem")}
+        if host:
+            out.update(CLARKE_SECURITY_CERT_FILE=str(d / f"{host}.pem"), CLARKE_SECURITY_KEY_FILE=str(d / f"{host}.key"))
+        if name == "router":
+            out["CLARKE_SECURITY_DICTIONARY_FILE"] = str(d / "users" / "dictionary.txt")
+        return out
+
+    def argv(self, name: str, argv: list[str]) -> list[str]:
+        return argv
+
+    def tool(self, role: str, argv: list[str]) -> tuple[list[str], dict]:
+        return argv, {"CLARKE_ZENOH_CONNECT": self.endpoint, **self._security_env(role)}
+
+
+class HostsPlacement(Placement):
+    """Three hosts as network namespaces (:mod:`offline.hosts`), a router on ``robot`` and ``ops``.
+
+    Services are Zenoh clients of their host's router on ``tcp/127.0.0.1:7447`` inside the
+    host (client mode: all of a host's traffic passes its router, the one place that
+    authenticates and checks it). The ``ops`` router links to the ``robot`` router on port
+    7448 (TLS with mutual authentication under the security profile); the ``view`` host has
+    no router and connects to ``ops``'s.
+    """
+
+    HOST = {"router-robot": "robot", "bridge": "robot", "controller": "robot", "actuator-sim": "robot",
+            "router-ops": "ops", "planner": "ops", "trajectory": "ops", "recorder": "ops", "operator": "ops",
+            "viewer": "view"}
+    LOCAL = "tcp/127.0.0.1:7447"
+
+    def __init__(self, hosts, security_dir: Path | None = None):
+        super().__init__("", security_dir)
+        self.hosts = hosts
+        self.link = "tls" if security_dir is not None else "tcp"
+
+    def link_endpoint(self, host: str) -> str:
+        return f"{self.link}/{self.hosts.address(host)}:7448"
+
+    def env(self, name: str) -> dict:
+        host = self.HOST[name]
+        role = "router" if name.startswith("router-") else name
+        out = {"CLARKE_ZENOH_CONNECT": self.LOCAL if host != "view" else self.link_endpoint("ops")}
+        if role == "router":
+            out["CLARKE_ZENOH_LISTEN"] = f"{self.LOCAL},{self.link_endpoint(host)}"
+            out["CLARKE_ZENOH_ROUTER_CONNECT"] = self.link_endpoint("robot") if host == "ops" else ""
+            out["CLARKE_SECURITY_ROUTERS"] = "robot,ops"
+        return {**out, **self._security_env(role, host)}
+
+    def argv(self, name: str, argv: list[str]) -> list[str]:
+        if name.startswith("router-"):
+            argv = [a if a != name else "router" for a in argv]
+        return self.hosts.cmd(self.HOST[name], argv)
+
+    def tool(self, role: str, argv: list[str]) -> tuple[list[str], dict]:
+        env = self.env(role)
+        return self.hosts.cmd(self.HOST[role], argv), env
+
+
+def _tool(placement: Placement, role: str, args: list[str], env: dict, timeout: float) -> subprocess.CompletedProcess:
+    argv, extra = placement.tool(role, [sys.executable, "-m", "cli.main", *args])
+    return subprocess.run(argv, env={**env, **extra}, capture_output=True, text=True, timeout=timeout)
+
+
+def _live_services(placement: Placement, env: dict) -> set[str]:
+    done = _tool(placement, "viewer", ["status", "--json", "--wait", "0.5"], env, timeout=30)
+    if done.returncode != 0:
+        return set()
+    return {s["service"] for s in json.loads(done.stdout)["services"]}
+
+
+def _wait_services(robot, settings, names: list[str], timeout: float, procs: _Procs, progress,
+                   env: dict | None = None) -> None:
     """Wait until every named service has a liveliness token (what ``clarke status`` reads)."""
     from services.status import collect_status
 
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         procs.check()
-        live = {s["service"] for s in collect_status(robot, settings, wait_s=0.5)["services"]}
+        if env is not None:   # through `clarke status` on the viewer's host, as the viewer
+            live = _live_services(procs.placement, env)
+        else:
+            live = {s["service"] for s in collect_status(robot, settings, wait_s=0.5)["services"]}
         missing = [n for n in names if n not in live]
         if not missing:
             return
@@ -92,7 +194,14 @@ def _wait_services(robot, settings, names: list[str], timeout: float, procs: _Pr
 
 def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_file: str | None = None,
              settle_s: float = 2.0, can_interface: str = "virtual", can_channel: str = "vcan0",
-             progress=print) -> dict:
+             progress=print, hosts: int = 1, security: str = "off") -> dict:
+    if hosts not in (1, 3):
+        raise ClarkeError(f"--hosts must be 1 (loopback) or 3 (robot, ops, view as network namespaces), got {hosts}")
+    if security not in ("off", "on"):
+        raise ClarkeError(f"--security must be off or on, got {security!r}")
+    if hosts == 3:
+        from .hosts import check_root
+        check_root("clarke demo --hosts 3")
     robot = load_robot(robot_file)
     check_robot_fits_protocol(robot)   # before any process starts: the bridge would refuse it
     out = Path(out_dir).resolve()
@@ -101,49 +210,83 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
     mode = mode or fw.trajectory_mode
     motion = plan_demo_motion(robot, seed, mode)
     S = len(robot.segments)
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    env = dict(os.environ, CLARKE_ZENOH_CONNECT=endpoint, CLARKE_STATS_PERIOD_S="0.5", PYTHONUNBUFFERED="1",
+    env = dict(os.environ, CLARKE_STATS_PERIOD_S="0.5", PYTHONUNBUFFERED="1",
                CLARKE_SIM_START_CLARKE_M=",".join(repr(float(x)) for x in motion.starts.reshape(-1)),
                CLARKE_PLANT_SEED=str(seed), CLARKE_CAN_INTERFACE=can_interface, CLARKE_CAN_CHANNEL=can_channel)
+    for name in list(env):
+        if name.startswith(("CLARKE_ZENOH_", "CLARKE_SECURITY")):
+            del env[name]   # the placement decides these
     if robot_file:
         env["CLARKE_ROBOT_FILE"] = str(robot_file)
     if mode != fw.trajectory_mode:
         raise ValueError("the networked demo uses the robot file's trajectory_mode; pass a robot file to change it")
     recording, bus_log = out / "recording.mcap", out / "bus.log"
-    progress(f"clarke demo: robot {robot.name!r}, {S} segments, seed {seed}, mode {mode}, Zenoh router {endpoint}, "
-             f"CAN {can_interface}:{can_channel if can_interface == 'socketcan' else 'in-process'}")
-    procs = _Procs(env, out, progress)
-    t_start = time.monotonic()
-    try:
-        procs.start("router")
-        time.sleep(0.3)
-        procs.start("recorder", CLARKE_RECORDER_PATH=str(recording))
-        names = ["router", "recorder", "bridge", "controller", "trajectory", "planner"]
-        if can_interface == "socketcan":
-            procs.start("actuator-sim")
-            names.append("actuator-sim")
-        procs.start("bridge", CLARKE_BUS_LOG=str(bus_log))
-        for name in ("controller", "trajectory", "planner"):
-            procs.start(name)
-        progress("started " + ", ".join(names) + "; waiting until all are live")
-        settings = replace(Settings(), zenoh_connect=(endpoint,))
-        _wait_services(robot, settings, names, 60.0, procs, progress)
-        progress(f"all live after {time.monotonic() - t_start:.1f} s; holding the start configuration for 1 s")
-        time.sleep(1.0)
-        answer = goto(robot, settings, [(str(s), float(motion.goals[s, 0]), float(motion.goals[s, 1])) for s in range(S)],
-                      [], [], [], timeout_s=10.0)
-        if not answer.get("ok"):
-            raise ClarkeError(f"the planner refused the goals: {answer.get('error')}")
-        duration = answer["duration"]
-        progress(f"goals sent: synchronized duration {duration:.3f} s (offline plan: {motion.trajectory.duration_s:.3f} s)")
-        t_end = time.monotonic() + duration + settle_s + 0.1
-        while time.monotonic() < t_end:
-            procs.check()
-            left = t_end - time.monotonic()
-            progress(f"  moving: {max(0.0, duration + settle_s - left):5.1f} / {duration + settle_s:.1f} s")
-            time.sleep(min(1.0, max(left, 0.0)))
-    finally:
-        took = procs.stop_all()
+    with contextlib.ExitStack() as stack:
+        net = None
+        if hosts == 3:
+            from .hosts import Hosts
+            net = stack.enter_context(Hosts(("robot", "ops", "view")))
+        security_dir = None
+        if security == "on":
+            from .certs import make_certs, make_credentials
+            from common.security import ROLES
+            security_dir = out / "security"
+            names = {h: ([net.address(h)] if net else []) for h in ("robot", "ops", "view")}
+            make_certs(security_dir, names, overwrite=True)
+            make_credentials(security_dir, list(ROLES), overwrite=True)
+        if net is not None:
+            placement: Placement = HostsPlacement(net, security_dir)
+            where = (f"hosts robot {net.address('robot')}, ops {net.address('ops')}, view {net.address('view')} "
+                     f"(network namespaces), routers linked over {placement.link}")
+            routers = ["router-robot", "router-ops"]
+        else:
+            placement = Placement(f"tcp/127.0.0.1:{_free_port()}", security_dir)
+            where = f"Zenoh router {placement.endpoint}"
+            routers = ["router"]
+        progress(f"clarke demo: robot {robot.name!r}, {S} segments, seed {seed}, mode {mode}, {where}, security "
+                 f"{security}, CAN {can_interface}:{can_channel if can_interface == 'socketcan' else 'in-process'}")
+        procs = _Procs(env, out, progress, placement)
+        t_start = time.monotonic()
+        try:
+            for name in routers:
+                procs.start(name)
+            time.sleep(0.3)
+            procs.start("recorder", CLARKE_RECORDER_PATH=str(recording))
+            names = ["router", "recorder", "bridge", "controller", "trajectory", "planner"]
+            if can_interface == "socketcan":
+                procs.start("actuator-sim")
+                names.append("actuator-sim")
+            procs.start("bridge", CLARKE_BUS_LOG=str(bus_log))
+            for name in ("controller", "trajectory", "planner"):
+                procs.start(name)
+            progress("started " + ", ".join(p for p, _ in procs.procs) + "; waiting until all are live")
+            tools = env if (net is not None or security_dir is not None) else None
+            settings = replace(Settings(), zenoh_connect=(placement.endpoint,))
+            _wait_services(robot, settings, names, 60.0, procs, progress, env=tools)
+            progress(f"all live after {time.monotonic() - t_start:.1f} s; holding the start configuration for 1 s")
+            time.sleep(1.0)
+            goals = [(str(s), float(motion.goals[s, 0]), float(motion.goals[s, 1])) for s in range(S)]
+            if tools is None:
+                answer = goto(robot, settings, goals, [], [], [], timeout_s=10.0)
+            else:   # `clarke goto` as the operator, on the ops host
+                args = ["goto", "--timeout", "10"] + [w for g in goals for w in ("--clarke", *map(str, g))]
+                done = _tool(placement, "operator", args, env, timeout=60)
+                try:
+                    answer = json.loads(done.stdout)
+                except ValueError:
+                    raise ClarkeError(f"clarke goto failed ({done.returncode}): {done.stderr.strip()[-500:]}") from None
+            if not answer.get("ok"):
+                raise ClarkeError(f"the planner refused the goals: {answer.get('error')}")
+            duration = answer["duration"]
+            progress(f"goals sent: synchronized duration {duration:.3f} s (offline plan: {motion.trajectory.duration_s:.3f} s)")
+            t_end = time.monotonic() + duration + settle_s + 0.1
+            while time.monotonic() < t_end:
+                procs.check()
+                left = t_end - time.monotonic()
+                progress(f"  moving: {max(0.0, duration + settle_s - left):5.1f} / {duration + settle_s:.1f} s")
+                time.sleep(min(1.0, max(left, 0.0)))
+        finally:
+            took = procs.stop_all()
     progress("stopped every service: " + ", ".join(f"{n} {t:.2f} s" for n, t in took.items()))
     closed = read_recording(recording)
     open_res = simulate(robot, motion, seed, closed_loop=False, settle_s=settle_s)
@@ -154,6 +297,8 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
     summary = summarize(closed, open_loop)
     summary["overall"]["bus_log"] = str(bus_log)
     summary["overall"]["rejected_in_recording"] = closed.rejected
+    summary["overall"]["hosts"] = hosts
+    summary["overall"]["security"] = security
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     progress(format_table(summary))
     progress("wrote " + ", ".join(p.name for p in paths) + f", summary.json, {recording.name}, {bus_log.name} to {out}")

@@ -74,7 +74,7 @@ def goto(robot: RobotConfig, settings: Settings, clarke, arc, bend, joints, time
     goals = goals_from_args(robot, clarke, arc, bend, joints)
     request = msgpack.packb({"v": 1, "goals": {str(s): g for s, g in goals.items()}}, use_bin_type=True)
     key = keys.planner_request_key(robot.name)
-    with open_session(settings) as session:
+    with open_session(settings, "operator", robot.name) as session:
         querier = session.declare_querier(key, timeout=timeout_s)
         try:
             # A fresh session learns the routes to queryables shortly after it opens.

@@ -22,6 +22,7 @@ that run NTP/PTP):
 from __future__ import annotations
 
 import gc
+import json
 import logging
 import os
 import signal
@@ -40,12 +41,20 @@ from common import keys, schema
 from common.config import Settings
 from common.errors import ConfigError, SchemaError
 from common.robot import RobotConfig
+from common.security import role_of
 
 log = logging.getLogger("clarke.service")
 
 
-def zenoh_config(settings: Settings) -> zenoh.Config:
-    """A Zenoh config from the settings: optional JSON5 file, then mode and endpoints, multicast off."""
+def zenoh_config(settings: Settings, role: str = "viewer", robot: str = "*") -> zenoh.Config:
+    """A Zenoh config from the settings: optional JSON5 file, then mode and endpoints, multicast off.
+
+    With ``security = "on"`` the profile of :func:`common.security.session_security` for
+    ``role`` goes on top (client mode, credentials, TLS; a router's users and access control
+    for ``robot``).
+    """
+    from common.security import session_security
+
     if settings.zenoh_config:
         try:
             conf = zenoh.Config.from_file(settings.zenoh_config)
@@ -57,6 +66,13 @@ def zenoh_config(settings: Settings) -> zenoh.Config:
     conf.insert_json5("connect/endpoints", _json_list(settings.zenoh_connect))
     conf.insert_json5("listen/endpoints", _json_list(settings.zenoh_listen))
     conf.insert_json5("scouting/multicast/enabled", "true" if settings.zenoh_multicast_scouting else "false")
+    extra = session_security(settings, role, robot)
+    if extra:
+        # A client waits this long for its router at start-up, then fails (a refused password
+        # too); once connected it reconnects by itself.
+        extra.setdefault("connect/timeout_ms", {"router": -1, "peer": -1, "client": 5000})
+    for path, value in extra.items():
+        conf.insert_json5(path, json.dumps(value))
     return conf
 
 
@@ -70,13 +86,16 @@ def instance_prefix(pid: int | None = None) -> str:
     return f"{host}-{os.getpid() if pid is None else pid}-"
 
 
-def open_session(settings: Settings) -> zenoh.Session:
-    """Open the session of ``settings``; a failure is a one-line ConfigError (endpoint, setting, holder of a busy port)."""
+def open_session(settings: Settings, role: str = "viewer", robot: str = "*") -> zenoh.Session:
+    """Open the session of ``settings`` (as ``role`` under the security profile); a failure is a one-line ConfigError.
+
+    The error names the endpoint, the setting and the holder of a busy port.
+    """
     from .session_errors import describe_open_error, without_locations
 
     zenoh.init_log_from_env_or("error")
     try:
-        conf = zenoh_config(settings)
+        conf = zenoh_config(settings, role, robot)
     except ConfigError as exc:
         raise ConfigError(without_locations(str(exc))) from None
     try:
@@ -444,7 +463,7 @@ class Service:
         if self._handle_signals:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 signal.signal(sig, self._on_signal)
-        self.session = open_session(self.settings)
+        self.session = open_session(self.settings, role_of(self.name), self.robot.name)
         # <host>-<pid>-<session>: unique even for containers that share a host name and PID 1.
         self.instance += str(self.session.zid())[:8]
         try:

@@ -36,7 +36,7 @@ def collect_status(robot: RobotConfig, settings: Settings, wait_s: float | None 
         with lock:
             tokens[str(sample.key_expr)] = sample.kind == zenoh.SampleKind.PUT
 
-    with open_session(settings) as session:
+    with open_session(settings, "viewer", robot.name) as session:
         # A liveliness subscriber with history sees the tokens already declared and those that
         # arrive while we wait (a plain get right after opening can miss routes still forming).
         live_sub = session.liveliness().declare_subscriber(keys.liveliness_pattern(robot.name), on_token,
@@ -120,7 +120,7 @@ def healthy(robot: RobotConfig, settings: Settings, service: str, pid: int = 1, 
                 and parts[5].startswith(prefix):
             found.set()
 
-    with open_session(settings) as session:
+    with open_session(settings, "viewer", robot.name) as session:
         sub = session.liveliness().declare_subscriber(keys.liveliness_pattern(robot.name), on_token, history=True)
         try:
             found.wait(wait_s)
