@@ -122,8 +122,10 @@ class HostsPlacement(Placement):
     """Three hosts as network namespaces (:mod:`offline.hosts`), a router on ``robot`` and ``ops``.
 
     Services are Zenoh clients of their host's router on ``tcp/127.0.0.1:7447`` inside the
-    host (client mode: all of a host's traffic passes its router, the one place that
-    authenticates and checks it). The ``ops`` router links to the ``robot`` router on port
+    host: all of a host's traffic passes its router, the one place that authenticates and
+    checks it. (As peers they would also gossip their loopback listeners to peers on other
+    hosts, which then fail to reach them directly: a peer on ``view`` connected to ``ops``'s
+    router listed only the other host's services. Measured; client mode listed all.) The ``ops`` router links to the ``robot`` router on port
     7448 (TLS with mutual authentication under the security profile); the ``view`` host has
     no router and connects to ``ops``'s.
     """
@@ -144,9 +146,11 @@ class HostsPlacement(Placement):
     def env(self, name: str) -> dict:
         host = self.HOST[name]
         role = "router" if name.startswith("router-") else name
-        out = {"CLARKE_ZENOH_CONNECT": self.LOCAL if host != "view" else self.link_endpoint("ops")}
+        out = {"CLARKE_ZENOH_CONNECT": self.LOCAL if host != "view" else self.link_endpoint("ops"),
+               "CLARKE_ZENOH_MODE": "client"}
         if role == "router":
             out["CLARKE_ZENOH_LISTEN"] = f"{self.LOCAL},{self.link_endpoint(host)}"
+            out["CLARKE_ZENOH_MODE"] = "router"
             out["CLARKE_ZENOH_ROUTER_CONNECT"] = self.link_endpoint("robot") if host == "ops" else ""
             out["CLARKE_SECURITY_ROUTERS"] = "robot,ops"
         return {**out, **self._security_env(role, host)}

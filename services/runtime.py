@@ -64,7 +64,8 @@ def zenoh_config(settings: Settings, role: str = "viewer", robot: str = "*") -> 
         conf = zenoh.Config()
     conf.insert_json5("mode", f'"{settings.zenoh_mode}"')
     conf.insert_json5("connect/endpoints", _json_list(settings.zenoh_connect))
-    conf.insert_json5("listen/endpoints", _json_list(settings.zenoh_listen))
+    # A client listens on nothing: everything it exchanges passes its router.
+    conf.insert_json5("listen/endpoints", _json_list(() if settings.zenoh_mode == "client" else settings.zenoh_listen))
     conf.insert_json5("scouting/multicast/enabled", "true" if settings.zenoh_multicast_scouting else "false")
     extra = session_security(settings, role, robot)
     if extra:
