@@ -9,6 +9,12 @@ same as ``clarke simulate --seed``), the planner sends the sampled goals, and th
 ``--settle`` seconds after the synchronized motion. The folder then gets the recording, the
 bus log (candump format), the same figures and ``summary.json`` as ``clarke simulate``; the
 open-loop column of Fig. 9 comes from the offline PT1 model on the same motion.
+
+``--hosts 3`` runs the same on three hosts made as network namespaces (root needed): the
+bridge, controller and a router on ``robot``; planner, trajectory, recorder and a router on
+``ops``; the waiting and the goto go through ``clarke status`` on ``view`` and ``clarke goto``
+on ``ops``. ``--security on`` adds users, access control and mutual TLS between the routers
+(:mod:`common.security`); the certificates and credentials are written to ``DIR/security``.
 """
 
 from __future__ import annotations
@@ -16,10 +22,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import signal
-import socket
-import subprocess
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -33,151 +35,12 @@ from robot_bridge.can_protocol import check_robot_fits_protocol
 from services.goto import goto
 
 from . import figures
+from .deploy import HostsPlacement, Placement, Procs, free_port, live_services, prepare_security, run_tool
 from .recording import read_recording, write_simulation
 from .summary import format_table, summarize
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class _Procs:
-    """The demo's processes, each on its host (a network namespace of ``hosts``, or this one)."""
-
-    def __init__(self, env: dict, logs: Path, progress, placement: "Placement | None" = None):
-        self.env, self.logs, self.progress = env, logs, progress
-        self.placement = placement or Placement()
-        self.procs: list[tuple[str, subprocess.Popen]] = []
-
-    def start(self, name: str, *args: str, **env) -> subprocess.Popen:
-        log = open(self.logs / f"{name}.log", "w")
-        argv = self.placement.argv(name, [sys.executable, "-m", "cli.main", "run", name, *args])
-        proc = subprocess.Popen(argv, env={**self.env, **self.placement.env(name), **env}, stdout=log,
-                                stderr=subprocess.STDOUT)
-        self.procs.append((name, proc))
-        return proc
-
-    def check(self) -> None:
-        for name, proc in self.procs:
-            if proc.poll() is not None:
-                tail = (self.logs / f"{name}.log").read_text()[-2000:]
-                raise ClarkeError(f"{name} exited with {proc.returncode}:\n{tail}")
-
-    def stop_all(self) -> dict[str, float]:
-        took = {}
-        for name, proc in reversed(self.procs):
-            if proc.poll() is None:
-                t = time.monotonic()
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    proc.wait(timeout=5)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
-                took[name] = time.monotonic() - t
-        return took
-
-
-class Placement:
-    """Where each process runs and how it reaches Zenoh: one host on loopback (the default).
-
-    ``env(name)``: the settings of process ``name`` (endpoints, security profile);
-    ``argv(name, argv)``: its command line (prefixed to enter its host's namespace);
-    ``tool(name, argv)``: a one-shot command (``clarke status``/``goto``) as ``name``'s role.
-    """
-
-    def __init__(self, endpoint: str = "", security_dir: Path | None = None):
-        self.endpoint, self.security_dir = endpoint, security_dir
-
-    def env(self, name: str) -> dict:
-        out = {"CLARKE_ZENOH_CONNECT": self.endpoint}
-        if name == "router":
-            out["CLARKE_ZENOH_LISTEN"] = self.endpoint
-        return {**out, **self._security_env(name)}
-
-    def _security_env(self, name: str, host: str | None = None) -> dict:
-        if self.security_dir is None:
-            return {"CLARKE_SECURITY": "off"}
-        from common.security import role_of
-
-        d = self.security_dir
-        out = {"CLARKE_SECURITY": "on", "CLARKE_SECURITY_CREDENTIALS_FILE": str(d / "users" / f"{role_of(name)}.cred"),
-               "CLARKE_SECURITY_CA_FILE": str(d / "ca.pem")}
-        if host:
-            out.update(CLARKE_SECURITY_CERT_FILE=str(d / f"{host}.pem"), CLARKE_SECURITY_KEY_FILE=str(d / f"{host}.key"))
-        if name == "router":
-            out["CLARKE_SECURITY_DICTIONARY_FILE"] = str(d / "users" / "dictionary.txt")
-        return out
-
-    def argv(self, name: str, argv: list[str]) -> list[str]:
-        return argv
-
-    def tool(self, role: str, argv: list[str]) -> tuple[list[str], dict]:
-        return argv, {"CLARKE_ZENOH_CONNECT": self.endpoint, **self._security_env(role)}
-
-
-class HostsPlacement(Placement):
-    """Three hosts as network namespaces (:mod:`offline.hosts`), a router on ``robot`` and ``ops``.
-
-    Services are Zenoh clients of their host's router on ``tcp/127.0.0.1:7447`` inside the
-    host: all of a host's traffic passes its router, the one place that authenticates and
-    checks it. (As peers they would also gossip their loopback listeners to peers on other
-    hosts, which then fail to reach them directly: a peer on ``view`` connected to ``ops``'s
-    router listed only the other host's services. Measured; client mode listed all.) The ``ops`` router links to the ``robot`` router on port
-    7448 (TLS with mutual authentication under the security profile); the ``view`` host has
-    no router and connects to ``ops``'s.
-    """
-
-    HOST = {"router-robot": "robot", "bridge": "robot", "controller": "robot", "actuator-sim": "robot",
-            "router-ops": "ops", "planner": "ops", "trajectory": "ops", "recorder": "ops", "operator": "ops",
-            "viewer": "view"}
-    LOCAL = "tcp/127.0.0.1:7447"
-
-    def __init__(self, hosts, security_dir: Path | None = None):
-        super().__init__("", security_dir)
-        self.hosts = hosts
-        self.link = "tls" if security_dir is not None else "tcp"
-
-    def link_endpoint(self, host: str) -> str:
-        return f"{self.link}/{self.hosts.address(host)}:7448"
-
-    def env(self, name: str) -> dict:
-        host = self.HOST[name]
-        role = "router" if name.startswith("router-") else name
-        out = {"CLARKE_ZENOH_CONNECT": self.LOCAL if host != "view" else self.link_endpoint("ops"),
-               "CLARKE_ZENOH_MODE": "client"}
-        if role == "router":
-            out["CLARKE_ZENOH_LISTEN"] = f"{self.LOCAL},{self.link_endpoint(host)}"
-            out["CLARKE_ZENOH_MODE"] = "router"
-            out["CLARKE_ZENOH_ROUTER_CONNECT"] = self.link_endpoint("robot") if host == "ops" else ""
-            out["CLARKE_SECURITY_ROUTERS"] = "robot,ops"
-        return {**out, **self._security_env(role, host)}
-
-    def argv(self, name: str, argv: list[str]) -> list[str]:
-        if name.startswith("router-"):
-            argv = [a if a != name else "router" for a in argv]
-        return self.hosts.cmd(self.HOST[name], argv)
-
-    def tool(self, role: str, argv: list[str]) -> tuple[list[str], dict]:
-        env = self.env(role)
-        return self.hosts.cmd(self.HOST[role], argv), env
-
-
-def _tool(placement: Placement, role: str, args: list[str], env: dict, timeout: float) -> subprocess.CompletedProcess:
-    argv, extra = placement.tool(role, [sys.executable, "-m", "cli.main", *args])
-    return subprocess.run(argv, env={**env, **extra}, capture_output=True, text=True, timeout=timeout)
-
-
-def _live_services(placement: Placement, env: dict) -> set[str]:
-    done = _tool(placement, "viewer", ["status", "--json", "--wait", "0.5"], env, timeout=30)
-    if done.returncode != 0:
-        return set()
-    return {s["service"] for s in json.loads(done.stdout)["services"]}
-
-
-def _wait_services(robot, settings, names: list[str], timeout: float, procs: _Procs, progress,
+def _wait_services(robot, settings, names: list[str], timeout: float, procs: Procs, progress,
                    env: dict | None = None) -> None:
     """Wait until every named service has a liveliness token (what ``clarke status`` reads)."""
     from services.status import collect_status
@@ -186,7 +49,7 @@ def _wait_services(robot, settings, names: list[str], timeout: float, procs: _Pr
     while time.monotonic() < deadline:
         procs.check()
         if env is not None:   # through `clarke status` on the viewer's host, as the viewer
-            live = _live_services(procs.placement, env)
+            live = live_services(procs.placement, env)
         else:
             live = {s["service"] for s in collect_status(robot, settings, wait_s=0.5)["services"]}
         missing = [n for n in names if n not in live]
@@ -232,24 +95,19 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
             net = stack.enter_context(Hosts(("robot", "ops", "view")))
         security_dir = None
         if security == "on":
-            from .certs import make_certs, make_credentials
-            from common.security import ROLES
-            security_dir = out / "security"
-            names = {h: ([net.address(h)] if net else []) for h in ("robot", "ops", "view")}
-            make_certs(security_dir, names, overwrite=True)
-            make_credentials(security_dir, list(ROLES), overwrite=True)
+            security_dir = prepare_security(out / "security", net)
         if net is not None:
             placement: Placement = HostsPlacement(net, security_dir)
             where = (f"hosts robot {net.address('robot')}, ops {net.address('ops')}, view {net.address('view')} "
                      f"(network namespaces), routers linked over {placement.link}")
             routers = ["router-robot", "router-ops"]
         else:
-            placement = Placement(f"tcp/127.0.0.1:{_free_port()}", security_dir)
+            placement = Placement(f"tcp/127.0.0.1:{free_port()}", security_dir)
             where = f"Zenoh router {placement.endpoint}"
             routers = ["router"]
         progress(f"clarke demo: robot {robot.name!r}, {S} segments, seed {seed}, mode {mode}, {where}, security "
                  f"{security}, CAN {can_interface}:{can_channel if can_interface == 'socketcan' else 'in-process'}")
-        procs = _Procs(env, out, progress, placement)
+        procs = Procs(env, out, progress, placement)
         t_start = time.monotonic()
         try:
             for name in routers:
@@ -274,7 +132,7 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
                 answer = goto(robot, settings, goals, [], [], [], timeout_s=10.0)
             else:   # `clarke goto` as the operator, on the ops host
                 args = ["goto", "--timeout", "10"] + [w for g in goals for w in ("--clarke", *map(str, g))]
-                done = _tool(placement, "operator", args, env, timeout=60)
+                done = run_tool(placement, "operator", args, env, timeout=60)
                 try:
                     answer = json.loads(done.stdout)
                 except ValueError:
