@@ -24,6 +24,7 @@ import json
 import os
 import time
 from dataclasses import replace
+from types import SimpleNamespace
 from pathlib import Path
 
 from common.config import Settings
@@ -33,9 +34,11 @@ from common.simulation import plan_demo_motion, simulate
 from robot_bridge.can_protocol import check_robot_fits_protocol
 
 from services.goto import goto
+from services.status import collect_status
 
 from . import figures
-from .deploy import HostsPlacement, Placement, Procs, free_port, live_services, prepare_security, run_tool
+from .deploy import (HostsPlacement, Placement, Procs, free_port, live_services, prepare_security, run_tool,
+                     status_report)
 from .recording import read_recording, write_simulation
 from .summary import format_table, summarize
 
@@ -61,7 +64,16 @@ def _wait_services(robot, settings, names: list[str], timeout: float, procs: Pro
 
 def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_file: str | None = None,
              settle_s: float = 2.0, can_interface: str = "virtual", can_channel: str = "vcan0",
-             progress=print, hosts: int = 1, security: str = "off") -> dict:
+             progress=print, hosts: int = 1, security: str = "off", link_proxy: bool = False,
+             during_motion=None) -> dict:
+    """Run the demo; returns its summary (also written to ``summary.json``).
+
+    ``link_proxy`` (3 hosts): the routers' link passes a delay proxy on ``ops``
+    (:mod:`offline.delay_proxy`). ``during_motion(run)`` is called once the goals are sent, with
+    ``run`` holding ``net``, ``procs``, ``placement``, ``duration`` and ``progress``: the
+    multi-host tests inject their faults there. The summary's ``services`` holds every
+    service's last stats (``clarke status --json``).
+    """
     if hosts not in (1, 3):
         raise ClarkeError(f"--hosts must be 1 (loopback) or 3 (robot, ops, view as network namespaces), got {hosts}")
     if security not in ("off", "on"):
@@ -97,7 +109,7 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
         if security == "on":
             security_dir = prepare_security(out / "security", net)
         if net is not None:
-            placement: Placement = HostsPlacement(net, security_dir)
+            placement: Placement = HostsPlacement(net, security_dir, link_proxy=link_proxy)
             where = (f"hosts robot {net.address('robot')}, ops {net.address('ops')}, view {net.address('view')} "
                      f"(network namespaces), routers linked over {placement.link}")
             routers = ["router-robot", "router-ops"]
@@ -110,6 +122,10 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
         procs = Procs(env, out, progress, placement)
         t_start = time.monotonic()
         try:
+            if link_proxy:
+                if net is None:
+                    raise ClarkeError("link_proxy needs --hosts 3: it sits on the link between the routers")
+                procs.start("link-proxy", argv=placement.proxy_argv())
             for name in routers:
                 procs.start(name)
             time.sleep(0.3)
@@ -142,11 +158,18 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
             duration = answer["duration"]
             progress(f"goals sent: synchronized duration {duration:.3f} s (offline plan: {motion.trajectory.duration_s:.3f} s)")
             t_end = time.monotonic() + duration + settle_s + 0.1
+            if during_motion is not None:
+                during_motion(SimpleNamespace(net=net, procs=procs, placement=placement, duration=duration,
+                                              progress=progress, t_end=t_end))
             while time.monotonic() < t_end:
                 procs.check()
                 left = t_end - time.monotonic()
                 progress(f"  moving: {max(0.0, duration + settle_s - left):5.1f} / {duration + settle_s:.1f} s")
                 time.sleep(min(1.0, max(left, 0.0)))
+            if tools is None:
+                report = collect_status(robot, settings, wait_s=1.0)
+            else:
+                report = status_report(placement, env, wait_s=1.0)
         finally:
             took = procs.stop_all()
     progress("stopped every service: " + ", ".join(f"{n} {t:.2f} s" for n, t in took.items()))
@@ -161,6 +184,7 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
     summary["overall"]["rejected_in_recording"] = closed.rejected
     summary["overall"]["hosts"] = hosts
     summary["overall"]["security"] = security
+    summary["services"] = (report or {}).get("services", [])
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     progress(format_table(summary))
     progress("wrote " + ", ".join(p.name for p in paths) + f", summary.json, {recording.name}, {bus_log.name} to {out}")

@@ -33,18 +33,41 @@ class Procs:
         self.env, self.logs, self.progress = env, logs, progress
         self.placement = placement or Placement()
         self.procs: list[tuple[str, subprocess.Popen]] = []
+        self._specs: dict[str, tuple[list[str] | None, tuple, dict]] = {}
+        self._stopped: set[int] = set()   # pids stopped on purpose (kill, restart): not a failure
 
-    def start(self, name: str, *args: str, **env) -> subprocess.Popen:
-        log = open(self.logs / f"{name}.log", "w")
-        argv = self.placement.argv(name, [sys.executable, "-m", "cli.main", "run", name, *args])
-        proc = subprocess.Popen(argv, env={**self.env, **self.placement.env(name), **env}, stdout=log,
+    def start(self, name: str, *args: str, argv: list[str] | None = None, **env) -> subprocess.Popen:
+        """Start ``clarke run <name> *args`` (or ``argv``) on ``name``'s host; its output goes to ``<name>.log``."""
+        self._specs[name] = (argv, args, env)
+        log = open(self.logs / f"{name}.log", "a")
+        full = self.placement.argv(name, argv or [sys.executable, "-m", "cli.main", "run", name, *args])
+        proc = subprocess.Popen(full, env={**self.env, **self.placement.env(name), **env}, stdout=log,
                                 stderr=subprocess.STDOUT)
-        self.procs.append((name, proc))
+        log.close()
+        self.procs = [(n, p) for n, p in self.procs if n != name] + [(name, proc)]
         return proc
+
+    def get(self, name: str) -> subprocess.Popen:
+        return dict(self.procs)[name]
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
+        """Send ``sig`` to ``name``; when it ends the process, that is no failure of the run."""
+        proc = self.get(name)
+        if sig in (signal.SIGKILL, signal.SIGTERM, signal.SIGINT):
+            self._stopped.add(proc.pid)
+        proc.send_signal(sig)
+        if sig == signal.SIGKILL:
+            proc.wait(timeout=10)
+
+    def restart(self, name: str) -> subprocess.Popen:
+        """kill -9 ``name`` and start it again as before."""
+        self.kill(name)
+        argv, args, env = self._specs[name]
+        return self.start(name, *args, argv=argv, **env)
 
     def check(self) -> None:
         for name, proc in self.procs:
-            if proc.poll() is not None:
+            if proc.poll() is not None and proc.pid not in self._stopped:
                 tail = (self.logs / f"{name}.log").read_text()[-2000:]
                 raise ClarkeError(f"{name} exited with {proc.returncode}:\n{tail}")
 
@@ -115,18 +138,37 @@ class HostsPlacement(Placement):
 
     HOST = {"router-robot": "robot", "bridge": "robot", "controller": "robot", "actuator-sim": "robot",
             "router-ops": "ops", "planner": "ops", "trajectory": "ops", "recorder": "ops", "operator": "ops",
-            "viewer": "view"}
+            "viewer": "view", "link-proxy": "ops"}
     LOCAL = "tcp/127.0.0.1:7447"
+    PROXY_PORT, PROXY_CONTROL_PORT = 7450, 7451
 
-    def __init__(self, hosts, security_dir: Path | None = None):
+    def __init__(self, hosts, security_dir: Path | None = None, link_proxy: bool = False):
         super().__init__("", security_dir)
         self.hosts = hosts
         self.link = "tls" if security_dir is not None else "tcp"
+        self.link_proxy = link_proxy
+
+    def proxy_argv(self) -> list[str]:
+        """The delay proxy on ``ops`` that the ``ops`` router's link to ``robot`` passes (with ``link_proxy``)."""
+        return [sys.executable, "-m", "offline.delay_proxy", "--listen", f"127.0.0.1:{self.PROXY_PORT}",
+                "--upstream", f"{self.hosts.address('robot')}:7448", "--control", f"127.0.0.1:{self.PROXY_CONTROL_PORT}"]
+
+    def proxy(self, **cmd) -> dict:
+        """Send one command to the link's delay proxy (from inside ``ops``); its reply."""
+        code = ("import json, sys; from offline.delay_proxy import control; "
+                f"print(json.dumps(control('127.0.0.1', {self.PROXY_CONTROL_PORT}, **json.loads(sys.argv[1]))))")
+        done = self.hosts.run("ops", [sys.executable, "-c", code, json.dumps(cmd)], capture_output=True, text=True,
+                              timeout=20)
+        if done.returncode != 0:
+            raise ClarkeError(f"delay proxy command {cmd} failed: {done.stderr.strip()[-300:]}")
+        return json.loads(done.stdout)
 
     def link_endpoint(self, host: str) -> str:
         return f"{self.link}/{self.hosts.address(host)}:7448"
 
     def env(self, name: str) -> dict:
+        if name == "link-proxy":
+            return {}
         host = self.HOST[name]
         role = "router" if name.startswith("router-") else name
         out = {"CLARKE_ZENOH_CONNECT": self.LOCAL if host != "view" else self.link_endpoint("ops"),
@@ -134,7 +176,8 @@ class HostsPlacement(Placement):
         if role == "router":
             out["CLARKE_ZENOH_LISTEN"] = f"{self.LOCAL},{self.link_endpoint(host)}"
             out["CLARKE_ZENOH_MODE"] = "router"
-            out["CLARKE_ZENOH_ROUTER_CONNECT"] = self.link_endpoint("robot") if host == "ops" else ""
+            via = f"{self.link}/127.0.0.1:{self.PROXY_PORT}" if self.link_proxy else self.link_endpoint("robot")
+            out["CLARKE_ZENOH_ROUTER_CONNECT"] = via if host == "ops" else ""
             out["CLARKE_SECURITY_ROUTERS"] = "robot,ops"
         return {**out, **self._security_env(role, host)}
 
@@ -153,11 +196,17 @@ def run_tool(placement: Placement, role: str, args: list[str], env: dict, timeou
     return subprocess.run(argv, env={**env, **extra}, capture_output=True, text=True, timeout=timeout)
 
 
-def live_services(placement: Placement, env: dict) -> set[str]:
-    done = run_tool(placement, "viewer", ["status", "--json", "--wait", "0.5"], env, timeout=30)
+def status_report(placement: Placement, env: dict, wait_s: float = 0.5) -> dict | None:
+    """``clarke status --json`` as the viewer, on the viewer's host (None if it failed)."""
+    done = run_tool(placement, "viewer", ["status", "--json", "--wait", str(wait_s)], env, timeout=30)
     if done.returncode != 0:
-        return set()
-    return {s["service"] for s in json.loads(done.stdout)["services"]}
+        return None
+    return json.loads(done.stdout)
+
+
+def live_services(placement: Placement, env: dict) -> set[str]:
+    report = status_report(placement, env)
+    return {s["service"] for s in report["services"]} if report else set()
 
 
 
