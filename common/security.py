@@ -55,7 +55,7 @@ class Role:
     serve: tuple[str, ...] = ()
     ask: tuple[str, ...] = ()
     service: bool = True          # declares stats and liveliness under its own name
-    read_liveliness: bool = False  # may list the live services (clarke status, clarke health)
+    read_liveliness: bool = True   # may list the live services (clarke status; a container's clarke health)
     doc: str = field(default="", compare=False)
 
 
@@ -78,14 +78,13 @@ ROLES: dict[str, Role] = {
                     doc="maps an external robot's joints to goals or desired states"),
     "sim-plant": Role(put=("*/measured",), subscribe=("*/command",),
                       doc="a simulated plant in place of the bridge (tests): measurements like the bridge"),
-    "recorder": Role(subscribe=("**",), read_liveliness=True, doc="records every message"),
-    "router": Role(read_liveliness=True, doc="a router's own session (its stats and token)"),
+    "recorder": Role(subscribe=("**",), doc="records every message"),
+    "router": Role(doc="a router's own session (its stats and token)"),
     "external": Role(put=("*/external/*/joints",), subscribe=("*/external/*/state",), service=False,
                      doc="an external framework feeding an encoder"),
     "operator": Role(subscribe=("**",), ask=("planner/goto", "actuator-sim/faults", "description"), service=False,
-                     read_liveliness=True, doc="a person or tool that sends gotos and fault requests"),
-    "viewer": Role(subscribe=("**",), service=False, read_liveliness=True,
-                   doc="read-only: subscribes and lists live services (clarke status)"),
+                     doc="a person or tool that sends gotos and fault requests"),
+    "viewer": Role(subscribe=("**",), service=False, doc="read-only: subscribes and lists live services (clarke status)"),
 }
 
 #: The user a service runs as, where it differs from the service's name.

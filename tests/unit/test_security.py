@@ -1,0 +1,142 @@
+"""The security profile: the generated access control, and what each session is given (no network)."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import replace
+
+import pytest
+
+from common.config import Settings
+from common.errors import ConfigError
+from common.security import ROLES, acl, session_security
+from offline.certs import make_certs, make_credentials
+
+ACL = acl("demo", ["robot", "ops"])
+
+
+def allowed(user: str, message: str, key: str) -> bool:
+    """Whether the generated ACL lets ``user`` send ``message`` on the concrete ``key`` (ingress)."""
+    policies = [p for p in ACL["policies"] if user in p["subjects"]]
+    rules = {r["id"]: r for r in ACL["rules"]}
+    for policy in policies:
+        for rule in (rules[i] for i in policy["rules"]):
+            if "ingress" in rule["flows"] and message in rule["messages"] and any(
+                    _matches(expr, key) for expr in rule["key_exprs"]):
+                return True
+    return False
+
+
+def _matches(expr: str, key: str) -> bool:
+    e, k = expr.split("/"), key.split("/")
+    if "**" in e:
+        i = e.index("**")
+        return _matches("/".join(e[:i]), "/".join(k[:i])) and len(k) >= i
+    return len(e) == len(k) and all(a == "*" or a == b for a, b in zip(e, k))
+
+
+USERS = list(ROLES)
+
+
+def who(message: str, key: str) -> set[str]:
+    return {u for u in USERS if allowed(u, message, key)}
+
+
+def test_access_is_denied_by_default_and_every_role_is_a_user():
+    assert ACL["enabled"] is True and ACL["default_permission"] == "deny"
+    assert {s["id"] for s in ACL["subjects"]} == set(ROLES) | {"routers"}
+    assert next(s for s in ACL["subjects"] if s["id"] == "routers") == {"id": "routers",
+                                                                         "cert_common_names": ["robot", "ops"]}
+
+
+def test_only_the_role_that_owns_a_kind_may_put_it():
+    assert who("put", "clarke/demo/2/command") == {"controller"}
+    assert who("put", "clarke/demo/0/measured") == {"bridge", "sim-plant"}
+    assert who("put", "clarke/demo/3/desired") == {"trajectory", "encoder"}
+    assert who("put", "clarke/demo/1/goal") == {"planner", "encoder"}
+    assert who("put", "clarke/demo/1/external/ext/joints") == {"external"}
+    assert who("put", "clarke/other/2/command") == set()       # another robot's keys: nobody
+    assert who("delete", "clarke/demo/2/command") == {"controller"}
+
+
+def test_queryables_and_queries_belong_to_their_roles():
+    assert who("declare_queryable", "clarke/demo/description") == {"bridge"}
+    assert who("declare_queryable", "clarke/demo/actuator-sim/faults") == {"bridge", "actuator-sim"}
+    assert who("declare_queryable", "clarke/demo/planner/goto") == {"planner"}
+    assert who("query", "clarke/demo/planner/goto") == {"operator"}
+    assert who("query", "clarke/demo/actuator-sim/faults") == {"operator"}
+    assert who("reply", "clarke/demo/planner/goto") == {"planner"}
+
+
+def test_a_viewer_may_only_subscribe_and_read_liveliness():
+    granted = {(m, e) for p in ACL["policies"] if p["subjects"] == ["viewer"] for i in p["rules"]
+               for r in ACL["rules"] if r["id"] == i and "ingress" in r["flows"] for m in r["messages"]
+               for e in r["key_exprs"]}
+    assert {m for m, _ in granted} == {"declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"}
+
+
+def test_tokens_and_stats_only_under_the_roles_own_name():
+    assert who("liveliness_token", "clarke/demo/live/bridge/0-3/h-1-abc") == {"bridge"}
+    assert who("put", "clarke/demo/stats/controller/h-1-abc") == {"controller"}
+    for role in ("viewer", "operator", "external"):
+        assert not allowed(role, "liveliness_token", f"clarke/demo/live/{role}/none/x")
+
+
+def test_routers_trust_each_other_on_the_robots_keys_only():
+    rule = next(r for r in ACL["rules"] if r["id"] == "routers")
+    assert rule["key_exprs"] == ["clarke/demo/**"] and set(rule["flows"]) == {"ingress", "egress"}
+    assert "routers" not in {s["id"] for s in acl("demo", [])["subjects"]}
+
+
+@pytest.fixture(scope="module")
+def material(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("sec")
+    make_certs(folder, {"robot": []})
+    make_credentials(folder, list(ROLES))
+    return folder
+
+
+def on(material, **kw) -> Settings:
+    return replace(Settings(security="on"), **kw)
+
+
+def test_off_adds_nothing():
+    assert session_security(Settings(), "controller", "demo") == {}
+
+
+def test_a_service_becomes_a_client_that_listens_nowhere_with_its_own_user(material):
+    out = session_security(on(material, security_credentials_file=str(material / "users/controller.cred")),
+                           "controller", "demo")
+    assert out["mode"] == "client" and out["listen/endpoints"] == []
+    assert out["transport/auth/usrpwd/user"] == "controller" and out["transport/auth/usrpwd/password"]
+
+
+def test_refusals_name_the_problem(material, tmp_path):
+    with pytest.raises(ConfigError, match="controller needs security_credentials_file"):
+        session_security(on(material), "controller", "demo")
+    with pytest.raises(ConfigError, match="user 'bridge', but this process runs as role 'controller'"):
+        session_security(on(material, security_credentials_file=str(material / "users/bridge.cred")), "controller",
+                         "demo")
+    loose = tmp_path / "loose.cred"
+    loose.write_text("controller:pw\n")
+    os.chmod(loose, 0o644)
+    with pytest.raises(ConfigError, match="chmod 600"):
+        session_security(on(material, security_credentials_file=str(loose)), "controller", "demo")
+    with pytest.raises(ConfigError, match="router needs security_dictionary_file"):
+        session_security(on(material), "router", "demo")
+    with pytest.raises(ConfigError, match="needs security_ca_file, security_cert_file, security_key_file"):
+        session_security(on(material, security_credentials_file=str(material / "users/controller.cred"),
+                            zenoh_connect=("tls/127.0.0.1:7448",)), "controller", "demo")
+
+
+def test_a_router_gets_the_users_the_access_control_and_mutual_tls(material):
+    s = on(material, security_dictionary_file=str(material / "users/dictionary.txt"),
+           security_credentials_file=str(material / "users/router.cred"), security_routers=("robot",),
+           zenoh_listen=("tls/127.0.0.1:7448",), security_ca_file=str(material / "ca.pem"),
+           security_cert_file=str(material / "robot.pem"), security_key_file=str(material / "robot.key"))
+    out = session_security(s, "router", "demo")
+    assert out["access_control"]["default_permission"] == "deny"
+    assert out["transport/auth/usrpwd/dictionary_file"].endswith("dictionary.txt")
+    assert out["transport/link/tls/enable_mtls"] is True
+    assert out["transport/link/tls/listen_certificate"].endswith("robot.pem")
+    assert "mode" not in out
