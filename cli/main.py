@@ -246,6 +246,14 @@ def cmd_goto(args) -> int:
     return 0 if reply.get("ok") else 1
 
 
+def cmd_bench_paths(args) -> int:
+    from offline.bench_paths import format_rows, run
+
+    rows = run(count=args.count, rate_hz=args.rate, hosts=not args.no_hosts, progress=lambda r: _out(f"  {r}"))
+    _out(format_rows(rows))
+    return 0
+
+
 def cmd_certs(args) -> int:
     from common.security import ROLES, acl
 
@@ -319,6 +327,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--realtime-priority", type=int, default=0,
                    help="run the control threads SCHED_FIFO at this priority (needs root)")
     s.set_defaults(func=cmd_bench_net)
+
+    s = sub.add_parser("bench-paths", help="latency per message: peer-peer, via a router, secured, across 3 hosts")
+    s.add_argument("--count", type=int, default=2000, help="messages per path (default 2000)")
+    s.add_argument("--rate", type=float, default=200.0, help="messages per second (default 200)")
+    s.add_argument("--no-hosts", action="store_true", help="loopback paths only (no root needed)")
+    s.set_defaults(func=cmd_bench_paths)
 
     s = sub.add_parser("run", help="run one networked service until SIGINT/SIGTERM")
     s.add_argument("service", choices=SERVICES)
