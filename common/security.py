@@ -65,19 +65,19 @@ _OWN = ("description",)  # every service answers the description queryable; only
 #: The roles and their rights: the one table every router's access control is generated from.
 ROLES: dict[str, Role] = {
     "bridge": Role(put=("*/measured",), subscribe=("*/command",), serve=("description", "actuator-sim/faults"),
-                   doc="robot bridge: the only source of measurements; serves the robot description and faults"),
+                   doc="robot bridge: measurements from the bus; serves the robot description and faults"),
     "actuator-sim": Role(serve=("actuator-sim/faults",),
                          doc="simulated actuator bus on SocketCAN: serves its fault settings"),
     "controller": Role(put=("*/command",), subscribe=("*/measured", "*/desired"),
-                       doc="the only source of commands"),
+                       doc="the one source of commands"),
     "trajectory": Role(put=("*/desired",), subscribe=("*/goal", "*/measured"),
-                       doc="the only source of desired states"),
+                       doc="desired states from goals"),
     "planner": Role(put=("*/goal",), subscribe=("*/measured", "*/desired"), serve=("planner/goto",),
-                    doc="the only source of goals; answers goto requests"),
+                    doc="goals; answers goto requests"),
     "encoder": Role(put=("*/goal", "*/desired", "*/external/*/state"), subscribe=("*/external/*/joints", "*/measured"),
-                    doc="maps an external robot's joints to goals or desired states"),
+                    doc="an external robot's joints as goals or desired states (`encoder_target`)"),
     "sim-plant": Role(put=("*/measured",), subscribe=("*/command",),
-                      doc="a simulated plant in place of the bridge (tests): measurements like the bridge"),
+                      doc="a simulated plant in place of the bridge (tests)"),
     "recorder": Role(subscribe=("**",), doc="records every message"),
     "router": Role(doc="a router's own session (its stats and token)"),
     "external": Role(put=("*/external/*/joints",), subscribe=("*/external/*/state",), service=False,
@@ -263,3 +263,16 @@ def session_security(settings, role: str, robot: str) -> dict:
         out.update(tls_paths(settings.security_ca_file, settings.security_cert_file, settings.security_key_file,
                              listen=False, connect=True, what=f"{role} connecting over TLS"))
     return out
+
+
+def roles_markdown() -> str:
+    """The role table as Markdown: docs/security.md holds exactly this (a test keeps them equal)."""
+    def cell(items):
+        return ", ".join(f"`{i}`" for i in items) or "-"
+
+    lines = ["| role (user) | puts | subscribes | serves | asks | own stats and token | what it is |",
+             "|---|---|---|---|---|---|---|"]
+    for name, r in ROLES.items():
+        lines.append(f"| `{name}` | {cell(r.put)} | {cell(r.subscribe)} | {cell(r.serve)} | {cell(r.ask)} | "
+                     f"{'yes' if r.service else 'no'} | {r.doc} |")
+    return "\n".join(lines) + "\n"

@@ -140,3 +140,12 @@ def test_a_router_gets_the_users_the_access_control_and_mutual_tls(material):
     assert out["transport/link/tls/enable_mtls"] is True
     assert out["transport/link/tls/listen_certificate"].endswith("robot.pem")
     assert "mode" not in out
+
+
+def test_the_docs_print_the_role_table():
+    from pathlib import Path
+
+    from common.security import roles_markdown
+
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "security.md").read_text()
+    assert roles_markdown() in doc, "docs/security.md: paste common.security.roles_markdown() into the Roles section"
