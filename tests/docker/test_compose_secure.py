@@ -1,0 +1,240 @@
+"""The secured compose system (docker/compose.secure.yaml) in real containers, checked from the host.
+
+The test makes a CA, host certificates and every role's credentials in a temporary folder,
+hands the files the containers read to their user (uid 10001) as docker/compose.secure.yaml
+says, and brings the system up on a free loopback port. From the host it then acts as a Zenoh
+client of the router: as the ``operator`` (user and password of its .cred file) it sends a
+goto and watches the segments reach their goals; without credentials or with a wrong password
+it is refused; as the ``viewer`` its goto is dropped by the router (no reply).
+
+Needs a Docker engine with Compose v2 and the image (``.ci/docker/build.sh`` builds
+``clarke-framework:ci``). Without them the tests skip, unless ``CLARKE_REQUIRE_DOCKER=1``
+(CI), which turns the skip into a failure.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+from common import keys
+from common.robot import paper_demo
+from common.security import ROLES
+from offline.certs import make_certs, make_credentials
+from zenoh_harness import ROOT, Bus, free_port, wait_for
+
+pytestmark = pytest.mark.docker
+IMAGE = os.environ.get("CLARKE_IMAGE", "clarke-framework:ci")
+ROBOT = paper_demo()
+GOALS = {0: (0.7, -1.0), 1: (1.0, 1.5), 2: (0.5, 2.5), 3: (0.9, 0.2)}   # bend phi, plane theta [rad]
+SERVICES = ("router", "recorder", "bridge", "controller", "trajectory", "planner")
+CONTAINER_UID = 10001                                                 # USER clarke of docker/Dockerfile
+# What the containers read (compose secrets): handed to CONTAINER_UID, mode 0600 kept.
+PRIVATE = [f"users/{s}.cred" for s in SERVICES] + ["users/dictionary.txt", "robot.key", "ops.key"]
+# What each container must find in /run/secrets, and nothing else.
+SECRETS = {s: {f"{s}_cred"} for s in SERVICES} | {"router": {"router_cred", "dictionary", "ca", "host_cert", "host_key"}}
+
+
+def _unavailable() -> str | None:
+    if shutil.which("docker") is None:
+        return "no docker command"
+    if subprocess.run(["docker", "info"], capture_output=True, timeout=30).returncode != 0:
+        return "no Docker engine answers (dockerd not running)"
+    if subprocess.run(["docker", "compose", "version"], capture_output=True, timeout=30).returncode != 0:
+        return "no Docker Compose v2 (`docker compose`)"
+    if subprocess.run(["docker", "image", "inspect", IMAGE], capture_output=True, timeout=30).returncode != 0:
+        return f"no image {IMAGE} (build it with .ci/docker/build.sh)"
+    return None
+
+
+def _chown(folder: Path, names: list[str], uid: int, gid: int) -> None:
+    """chown as root, or (a user of the Docker engine) by a throwaway root container of the image."""
+    if os.geteuid() == 0:
+        for name in names:
+            os.chown(folder / name, uid, gid)
+        return
+    subprocess.run(["docker", "run", "--rm", "--network", "none", "--user", "0", "-v", f"{folder}:/s",
+                    "--entrypoint", "chown", IMAGE, f"{uid}:{gid}", *[f"/s/{n}" for n in names]],
+                   check=True, capture_output=True, timeout=60)
+
+
+def client_config(port: int, user: str | None = None, password: str | None = None) -> zenoh.Config:
+    """A Zenoh client of the router on loopback, multicast scouting off; fails at once when refused."""
+    conf = zenoh.Config()
+    for path, value in {"mode": "client", "connect/endpoints": [f"tcp/127.0.0.1:{port}"], "listen/endpoints": [],
+                        "scouting/multicast/enabled": False, "connect/timeout_ms": 0,
+                        "connect/exit_on_failure": True}.items():
+        conf.insert_json5(path, json.dumps(value))
+    if user is not None:
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
+    return conf
+
+
+def _opens(conf: zenoh.Config) -> bool:
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError:
+        return False
+    session.close()
+    return True
+
+
+class ClientBus(Bus):
+    """The harness's Bus, but a client session of the given config (an authenticated user)."""
+
+    def __init__(self, conf: zenoh.Config):  # noqa: D107 - Bus.__init__ would open a plain peer
+        self.session = zenoh.open(conf)
+        self.messages, self.lock, self.subs, self.pubs = {}, threading.Lock(), [], {}
+
+
+class Compose:
+    def __init__(self, port: int, secrets: Path):
+        self.env = dict(os.environ, CLARKE_IMAGE=IMAGE, CLARKE_ZENOH_PORT=str(port), CLARKE_STATS_PERIOD_S="0.5",
+                        CLARKE_SECRETS_DIR=str(secrets))
+        self.base = ["docker", "compose", "-f", str(ROOT / "docker" / "compose.secure.yaml"), "-p", f"clarkesec{port}"]
+
+    def __call__(self, *args, timeout=180, check=True):
+        proc = subprocess.run(self.base + list(args), env=self.env, capture_output=True, text=True, timeout=timeout)
+        if check and proc.returncode != 0:
+            raise AssertionError(f"docker compose {' '.join(args)} failed:\n{proc.stdout}\n{proc.stderr}")
+        return proc
+
+
+def _credentials(folder: Path, role: str) -> tuple[str, str]:
+    user, _, password = (folder / "users" / f"{role}.cred").read_text().strip().partition(":")
+    return user, password
+
+
+@pytest.fixture(scope="module")
+def system(tmp_path_factory):
+    problem = _unavailable()
+    if problem:
+        if os.environ.get("CLARKE_REQUIRE_DOCKER") == "1":
+            pytest.fail(f"CLARKE_REQUIRE_DOCKER=1 but {problem}", pytrace=False)
+        pytest.skip(problem)
+    secrets = tmp_path_factory.mktemp("secrets")
+    make_certs(secrets, {"robot": [], "ops": [], "view": []}, overwrite=True)
+    make_credentials(secrets, list(ROLES), overwrite=True)
+    _chown(secrets, PRIVATE, CONTAINER_UID, CONTAINER_UID)
+    port = free_port()
+    compose = Compose(port, secrets)
+    bus = None
+    try:
+        t_up = time.monotonic()
+        compose("up", "-d")
+        operator = client_config(port, *_credentials(secrets, "operator"))
+        bus = wait_for(lambda: _opened(operator), 60, "the operator's session with the router", interval=0.5)
+        bus.subscribe("clarke/demo/**")
+        wait_for(lambda: (s := bus.stats("demo", "bridge")) and s["detail"].get("frames_sent", 0) > 0 and s,
+                 120, "the bridge's first command frame")
+        bus.time_to_first_frame_s = time.monotonic() - t_up
+        yield compose, bus, port, secrets
+    finally:
+        logs = compose("logs", "--no-color", check=False).stdout
+        out = ROOT / "out" / "docker"
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "compose-secure.log").write_text(logs)
+        if bus is not None:
+            bus.close()
+        compose("down", "-v", "--timeout", "5", check=False)
+        _chown(secrets, PRIVATE, os.getuid(), os.getgid())   # so that the temporary folder can be removed
+
+
+def _opened(conf: zenoh.Config) -> ClientBus | None:
+    try:
+        return ClientBus(conf)
+    except zenoh.ZError:
+        return None
+
+
+def _clarke(goals):
+    return {str(s): [0.01 * p * np.cos(t), 0.01 * p * np.sin(t)] for s, (p, t) in goals.items()}
+
+
+def _goto_replies(session: zenoh.Session, goals, timeout: float = 3.0) -> list[dict]:
+    request = msgpack.packb({"v": 1, "goals": _clarke(goals)})
+    return [msgpack.unpackb(r.ok.payload.to_bytes()) for r in
+            session.get(keys.planner_request_key("demo"), payload=request, timeout=timeout) if r.ok is not None]
+
+
+def _at_goals(bus, goals, tol=1e-4) -> bool:
+    for s, g in _clarke(goals).items():
+        s = int(s)
+        measured = bus.get(keys.segment_key("demo", s, "measured"))[-30:]
+        if len(measured) < 30:
+            return False
+        mean = np.mean([m["joints"] for m in measured], axis=0)
+        if np.abs(mean - ROBOT.segments[s].layout.joints_from_clarke(g)).max() >= tol:
+            return False
+    return True
+
+
+def test_the_operators_goto_moves_all_four_segments_to_their_goals(system):
+    """As the operator (its own user and password), a goto from the host is answered and all four segments reach the goals."""
+    _, bus, _, _ = system
+    print(f"compose up -> first command frame: {bus.time_to_first_frame_s:.1f} s")
+    t0 = time.monotonic()
+    reply = wait_for(lambda: (r := _goto_replies(bus.session, GOALS)) and r[0], 30, "the planner's reply", interval=0.2)
+    assert reply["ok"], reply
+    wait_for(lambda: _at_goals(bus, GOALS), reply["duration"] + 15, "all segments at their goals", interval=0.1)
+    print(f"goto -> all four segments at their goals: {time.monotonic() - t0:.1f} s (motion {reply['duration']:.1f} s)")
+
+
+def test_a_client_without_credentials_or_with_a_wrong_password_is_refused(system):
+    """The router lets no one in without a user and password of its dictionary."""
+    _, _, port, secrets = system
+    user, password = _credentials(secrets, "operator")
+    assert _opens(client_config(port, user, password)), "the operator itself must get in"
+    assert not _opens(client_config(port)), "a client without credentials got in"
+    assert not _opens(client_config(port, user, password + "x")), "a wrong password got in"
+    assert not _opens(client_config(port, "mallory", password)), "an unknown user got in"
+
+
+def test_the_viewers_goto_gets_no_reply(system):
+    """The viewer may read but not ask: the router drops its goto query, which the operator's gets answered."""
+    _, bus, port, secrets = system
+    with zenoh.open(client_config(port, *_credentials(secrets, "viewer"))) as viewer:
+        assert _goto_replies(viewer, GOALS, timeout=2.0) == []
+    assert _goto_replies(bus.session, GOALS), "the operator's goto, sent right after, was answered"
+
+
+def test_each_container_holds_only_its_own_secrets_readable_by_its_user_alone(system):
+    """/run/secrets holds the service's own credentials (the router also the dictionary and its host certificate), bind-mounted with the host file's owner and mode."""
+    compose, _, _, _ = system
+    seen = {}
+    for service in SERVICES:
+        out = compose("exec", "-T", service, "sh", "-c", 'cd /run/secrets && stat -c "%n %a %u:%g" *').stdout
+        seen[service] = {name: (mode, owner) for name, mode, owner in (line.split() for line in out.splitlines())}
+        print(f"{service}: {out.strip()}".replace("\n", "; "))
+    for service, files in seen.items():
+        assert set(files) == SECRETS[service], service
+        for name, (mode, owner) in files.items():
+            if name in ("ca", "host_cert"):      # certificates: public, mode 0644 of make_certs
+                assert mode == "644", (service, name, mode)
+            else:
+                assert (mode, owner) == ("600", f"{CONTAINER_UID}:{CONTAINER_UID}"), (service, name, mode, owner)
+
+
+def test_containers_report_healthy_through_their_liveliness(system):
+    """Docker's health check (clarke health with the service's own credentials) turns every container healthy."""
+    compose, _, _, _ = system
+    t0 = time.monotonic()
+
+    def health():
+        ids = compose("ps", "-q").stdout.split()
+        states = [subprocess.run(["docker", "inspect", "--format", "{{.State.Health.Status}}", i],
+                                 capture_output=True, text=True).stdout.strip() for i in ids]
+        return states if len(states) == len(SERVICES) and all(s == "healthy" for s in states) else None
+    assert wait_for(health, 90, "healthy containers", interval=2)
+    print(f"all {len(SERVICES)} containers healthy {time.monotonic() - t0:.1f} s into this test")
