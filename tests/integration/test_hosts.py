@@ -17,13 +17,9 @@ from common.errors import ClarkeError
 from offline.hosts import Hosts, check_root, remove_stale
 from zenoh_harness import ROOT, wait_for
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.netns]
 
 
-@pytest.fixture(autouse=True)
-def _root():
-    if os.geteuid() != 0:
-        pytest.fail("tests/integration/test_hosts.py needs root (network namespaces); CI runs as root")
 
 
 def _root_ns() -> tuple[set, set, str]:

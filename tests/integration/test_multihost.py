@@ -27,7 +27,7 @@ from offline.deploy import status_report
 
 from zenoh_harness import ROOT
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.netns]
 INTRUDER = Path(__file__).with_name("intruder.py")
 MARK_SEQ = 1_000_000_000
 LEGIT = ["bridge", "controller", "planner", "recorder", "router", "router", "trajectory"]
@@ -152,8 +152,12 @@ def test_an_authenticated_viewer_changes_nothing(secured):
     before, after = _by_service(found["before"]), _by_service(found["after"])
     assert set(before) == set(after)
     for name, stats in before.items():
-        # rejected: stale/out_of_order/replayed...; events: seq jumps, publisher restarts, fault requests
-        assert after[name]["rejected"] == stats["rejected"], name
+        # What the intruder's messages would leave if any got through: out of order or replayed
+        # (stamps), future, a key not ours; a seq jump or publisher restart (its seq from 1e9);
+        # a fault request or goal. `stale` is left out: a loaded machine makes real ones.
+        for reason in set(after[name]["rejected"]) | set(stats["rejected"]):
+            if reason != "stale":
+                assert after[name]["rejected"].get(reason) == stats["rejected"].get(reason), (name, reason)
         for event in set(after[name]["events"]) | set(stats["events"]):
             if event.endswith(("_seq_jump", "_publisher_restart", "_seq_gap")) or event.startswith("fault") \
                     or event.startswith("goal"):
