@@ -11,6 +11,8 @@ import threading
 import time
 from pathlib import Path
 
+import json
+
 import msgpack
 import zenoh
 
@@ -132,3 +134,37 @@ class Bus:
         self.session.close()
 
 
+
+
+def client_config(endpoint: str, user: str | None = None, password: str | None = None, ca: str | None = None,
+                  cert: str | None = None, key: str | None = None) -> zenoh.Config:
+    """A plain Zenoh client of ``endpoint`` (multicast scouting off) that fails at once when refused.
+
+    Optionally with a user and password (usrpwd), the CA to trust (TLS) and a client
+    certificate and key (mutual TLS): what a user's own program, or an intruder, would set.
+    """
+    conf = zenoh.Config()
+    for path, value in {"mode": "client", "connect/endpoints": [endpoint], "listen/endpoints": [],
+                        "scouting/multicast/enabled": False, "connect/timeout_ms": 0,
+                        "connect/exit_on_failure": True}.items():
+        conf.insert_json5(path, json.dumps(value))
+    if user is not None:
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
+    if ca:
+        conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(ca))
+    if cert:
+        conf.insert_json5("transport/link/tls/enable_mtls", "true")
+        conf.insert_json5("transport/link/tls/connect_private_key", json.dumps(key))
+        conf.insert_json5("transport/link/tls/connect_certificate", json.dumps(cert))
+    return conf
+
+
+def opens(conf: zenoh.Config) -> bool:
+    """Whether a session of ``conf`` opens (closed again at once)."""
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError:
+        return False
+    session.close()
+    return True

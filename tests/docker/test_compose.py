@@ -9,39 +9,19 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import time
 
 import msgpack
-import numpy as np
 import pytest
 
 from common import keys
-from common.robot import paper_demo
+from docker_harness import IMAGE, at_goals, clarke_goals, docker_unavailable
 from zenoh_harness import ROOT, Bus, free_port, wait_for
 
 pytestmark = pytest.mark.docker
-IMAGE = os.environ.get("CLARKE_IMAGE", "clarke-framework:ci")
-ROBOT = paper_demo()
 GOALS_A = {0: (1.0, 0.5), 1: (0.6, 2.0), 2: (0.8, -1.2), 3: (0.5, 3.0)}   # bend phi, plane theta [rad]
 GOALS_B = {0: (0.4, -2.0), 1: (1.1, 0.3), 2: (0.3, 1.0), 3: (0.9, -0.5)}
-
-
-def _unavailable() -> str | None:
-    if shutil.which("docker") is None:
-        return "no docker command"
-    if subprocess.run(["docker", "info"], capture_output=True, timeout=30).returncode != 0:
-        return "no Docker engine answers (dockerd not running)"
-    if subprocess.run(["docker", "compose", "version"], capture_output=True, timeout=30).returncode != 0:
-        return "no Docker Compose v2 (`docker compose`)"
-    if subprocess.run(["docker", "image", "inspect", IMAGE], capture_output=True, timeout=30).returncode != 0:
-        return f"no image {IMAGE} (build it with .ci/docker/build.sh)"
-    return None
-
-
-def _clarke(goals):
-    return {str(s): [0.01 * p * np.cos(t), 0.01 * p * np.sin(t)] for s, (p, t) in goals.items()}
 
 
 class Compose:
@@ -58,7 +38,7 @@ class Compose:
 
 @pytest.fixture(scope="module")
 def system():
-    problem = _unavailable()
+    problem = docker_unavailable()
     if problem:
         if os.environ.get("CLARKE_REQUIRE_DOCKER") == "1":
             pytest.fail(f"CLARKE_REQUIRE_DOCKER=1 but {problem}", pytrace=False)
@@ -85,7 +65,7 @@ def system():
 
 
 def _goto(bus, goals) -> dict:
-    request = msgpack.packb({"v": 1, "goals": _clarke(goals)})
+    request = msgpack.packb({"v": 1, "goals": clarke_goals(goals)})
     for _ in range(50):
         replies = [msgpack.unpackb(r.ok.payload.to_bytes()) for r in
                    bus.session.get(keys.planner_request_key("demo"), payload=request, timeout=3) if r.ok is not None]
@@ -95,25 +75,13 @@ def _goto(bus, goals) -> dict:
     raise AssertionError("the planner container never answered")
 
 
-def _at_goals(bus, goals, tol=1e-4) -> bool:
-    for s, g in _clarke(goals).items():
-        s = int(s)
-        measured = bus.get(keys.segment_key("demo", s, "measured"))[-30:]
-        if len(measured) < 30:
-            return False
-        mean = np.mean([m["joints"] for m in measured], axis=0)
-        if np.abs(mean - ROBOT.segments[s].layout.joints_from_clarke(g)).max() >= tol:
-            return False
-    return True
-
-
 def test_all_four_segments_reach_their_goals(system):
     """compose up brings up router, recorder, bridge, controller, trajectory and planner; a goto moves all four segments to their goals."""
     compose, bus = system
     print(f"compose up -> first command frame: {bus.time_to_first_frame_s:.1f} s")
     reply = _goto(bus, GOALS_A)
     assert reply["ok"], reply
-    wait_for(lambda: _at_goals(bus, GOALS_A), reply["duration"] + 15, "all segments at their goals")
+    wait_for(lambda: at_goals(bus, GOALS_A), reply["duration"] + 15, "all segments at their goals")
     ps = compose("ps", "--format", "json").stdout
     names = {json.loads(line)["Service"] for line in ps.splitlines() if line.strip()} if ps.lstrip().startswith("{") \
         else {c["Service"] for c in json.loads(ps)}
@@ -137,7 +105,7 @@ def test_stopping_and_restarting_the_controller_container_holds_then_resumes(sys
     wait_for(lambda: bus.stats("demo", "bridge")["status"] == "ok", 60, "the bridge commanding again")
     reply = _goto(bus, GOALS_B)                           # from wherever the hold left the robot
     assert reply["ok"], reply
-    wait_for(lambda: _at_goals(bus, GOALS_B), reply["duration"] + 20, "all segments at the new goals")
+    wait_for(lambda: at_goals(bus, GOALS_B), reply["duration"] + 20, "all segments at the new goals")
 
 
 def test_containers_report_healthy_through_their_liveliness(system):

@@ -16,28 +16,23 @@ Needs a Docker engine with Compose v2 and the image (``.ci/docker/build.sh`` bui
 
 from __future__ import annotations
 
-import json
 import os
-import shutil
 import subprocess
 import threading
 import time
 from pathlib import Path
 
 import msgpack
-import numpy as np
 import pytest
 import zenoh
 
 from common import keys
-from common.robot import paper_demo
 from common.security import ROLES
 from offline.certs import make_certs, make_credentials
-from zenoh_harness import ROOT, Bus, free_port, wait_for
+from docker_harness import IMAGE, at_goals, clarke_goals, docker_unavailable
+from zenoh_harness import ROOT, Bus, client_config, free_port, opens, wait_for
 
 pytestmark = pytest.mark.docker
-IMAGE = os.environ.get("CLARKE_IMAGE", "clarke-framework:ci")
-ROBOT = paper_demo()
 GOALS = {0: (0.7, -1.0), 1: (1.0, 1.5), 2: (0.5, 2.5), 3: (0.9, 0.2)}   # bend phi, plane theta [rad]
 SERVICES = ("router", "recorder", "bridge", "controller", "trajectory", "planner")
 CONTAINER_UID = 10001                                                 # USER clarke of docker/Dockerfile
@@ -46,18 +41,6 @@ PRIVATE = [f"users/{s}.cred" for s in SERVICES] + ["users/dictionary.txt", "robo
 # What each container must find in /run/secrets, and nothing else.
 SECRETS = {s: {f"{s}_cred"} for s in SERVICES}
 SECRETS["router"] = {"router_cred", "dictionary", "ca", "host_cert", "host_key"}
-
-
-def _unavailable() -> str | None:
-    if shutil.which("docker") is None:
-        return "no docker command"
-    if subprocess.run(["docker", "info"], capture_output=True, timeout=30).returncode != 0:
-        return "no Docker engine answers (dockerd not running)"
-    if subprocess.run(["docker", "compose", "version"], capture_output=True, timeout=30).returncode != 0:
-        return "no Docker Compose v2 (`docker compose`)"
-    if subprocess.run(["docker", "image", "inspect", IMAGE], capture_output=True, timeout=30).returncode != 0:
-        return f"no image {IMAGE} (build it with .ci/docker/build.sh)"
-    return None
 
 
 def _chown(folder: Path, names: list[str], uid: int, gid: int) -> None:
@@ -71,26 +54,8 @@ def _chown(folder: Path, names: list[str], uid: int, gid: int) -> None:
                    check=True, capture_output=True, timeout=60)
 
 
-def client_config(port: int, user: str | None = None, password: str | None = None) -> zenoh.Config:
-    """A Zenoh client of the router on loopback, multicast scouting off; fails at once when refused."""
-    conf = zenoh.Config()
-    for path, value in {"mode": "client", "connect/endpoints": [f"tcp/127.0.0.1:{port}"], "listen/endpoints": [],
-                        "scouting/multicast/enabled": False, "connect/timeout_ms": 0,
-                        "connect/exit_on_failure": True}.items():
-        conf.insert_json5(path, json.dumps(value))
-    if user is not None:
-        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
-        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
-    return conf
-
-
-def _opens(conf: zenoh.Config) -> bool:
-    try:
-        session = zenoh.open(conf)
-    except zenoh.ZError:
-        return False
-    session.close()
-    return True
+def _client(port: int, user: str | None = None, password: str | None = None) -> zenoh.Config:
+    return client_config(f"tcp/127.0.0.1:{port}", user, password)
 
 
 class ClientBus(Bus):
@@ -121,7 +86,7 @@ def _credentials(folder: Path, role: str) -> tuple[str, str]:
 
 
 def _require_docker() -> None:
-    problem = _unavailable()
+    problem = docker_unavailable()
     if problem:
         if os.environ.get("CLARKE_REQUIRE_DOCKER") == "1":
             pytest.fail(f"CLARKE_REQUIRE_DOCKER=1 but {problem}", pytrace=False)
@@ -150,7 +115,7 @@ def _healthy(compose: Compose, n: int):
 
 
 def _operator_bus(port: int, secrets: Path) -> ClientBus:
-    operator = client_config(port, *_credentials(secrets, "operator"))
+    operator = _client(port, *_credentials(secrets, "operator"))
     bus = wait_for(lambda: _opened(operator), 60, "the operator's session with the router", interval=0.5)
     bus.subscribe("clarke/demo/**")
     return bus
@@ -190,26 +155,10 @@ def _opened(conf: zenoh.Config) -> ClientBus | None:
         return None
 
 
-def _clarke(goals):
-    return {str(s): [0.01 * p * np.cos(t), 0.01 * p * np.sin(t)] for s, (p, t) in goals.items()}
-
-
 def _goto_replies(session: zenoh.Session, goals, timeout: float = 3.0) -> list[dict]:
-    request = msgpack.packb({"v": 1, "goals": _clarke(goals)})
+    request = msgpack.packb({"v": 1, "goals": clarke_goals(goals)})
     return [msgpack.unpackb(r.ok.payload.to_bytes()) for r in
             session.get(keys.planner_request_key("demo"), payload=request, timeout=timeout) if r.ok is not None]
-
-
-def _at_goals(bus, goals, tol=1e-4) -> bool:
-    for s, g in _clarke(goals).items():
-        s = int(s)
-        measured = bus.get(keys.segment_key("demo", s, "measured"))[-30:]
-        if len(measured) < 30:
-            return False
-        mean = np.mean([m["joints"] for m in measured], axis=0)
-        if np.abs(mean - ROBOT.segments[s].layout.joints_from_clarke(g)).max() >= tol:
-            return False
-    return True
 
 
 def test_two_machines_robot_pc_and_workstation_routers_linked_over_mutual_tls(tmp_path):
@@ -236,7 +185,7 @@ def test_two_machines_robot_pc_and_workstation_routers_linked_over_mutual_tls(tm
         reply = wait_for(lambda: (r := _goto_replies(bus.session, GOALS)) and r[0], 30, "the planner's reply",
                          interval=0.2)
         assert reply["ok"], reply
-        wait_for(lambda: _at_goals(bus, GOALS), reply["duration"] + 15, "all segments at their goals", interval=0.1)
+        wait_for(lambda: at_goals(bus, GOALS), reply["duration"] + 15, "all segments at their goals", interval=0.1)
         print(f"two projects up -> all four segments at their goals: {time.monotonic() - t_up:.1f} s")
         assert wait_for(lambda: _healthy(robot, 3) and _healthy(ops, 4), 90, "healthy containers", interval=2)
         print(f"two projects up -> all 7 containers healthy: {time.monotonic() - t_up:.1f} s")
@@ -256,7 +205,7 @@ def test_the_operators_goto_moves_all_four_segments_to_their_goals(system):
     t0 = time.monotonic()
     reply = wait_for(lambda: (r := _goto_replies(bus.session, GOALS)) and r[0], 30, "the planner's reply", interval=0.2)
     assert reply["ok"], reply
-    wait_for(lambda: _at_goals(bus, GOALS), reply["duration"] + 15, "all segments at their goals", interval=0.1)
+    wait_for(lambda: at_goals(bus, GOALS), reply["duration"] + 15, "all segments at their goals", interval=0.1)
     print(f"goto -> all four segments at their goals: {time.monotonic() - t0:.1f} s (motion {reply['duration']:.1f} s)")
 
 
@@ -264,16 +213,16 @@ def test_a_client_without_credentials_or_with_a_wrong_password_is_refused(system
     """The router lets no one in without a user and password of its dictionary."""
     _, _, port, secrets = system
     user, password = _credentials(secrets, "operator")
-    assert _opens(client_config(port, user, password)), "the operator itself must get in"
-    assert not _opens(client_config(port)), "a client without credentials got in"
-    assert not _opens(client_config(port, user, password + "x")), "a wrong password got in"
-    assert not _opens(client_config(port, "mallory", password)), "an unknown user got in"
+    assert opens(_client(port, user, password)), "the operator itself must get in"
+    assert not opens(_client(port)), "a client without credentials got in"
+    assert not opens(_client(port, user, password + "x")), "a wrong password got in"
+    assert not opens(_client(port, "mallory", password)), "an unknown user got in"
 
 
 def test_the_viewers_goto_gets_no_reply(system):
     """The viewer may read but not ask: the router drops its goto query, which the operator's gets answered."""
     _, bus, port, secrets = system
-    with zenoh.open(client_config(port, *_credentials(secrets, "viewer"))) as viewer:
+    with zenoh.open(_client(port, *_credentials(secrets, "viewer"))) as viewer:
         assert _goto_replies(viewer, GOALS, timeout=2.0) == []
     assert _goto_replies(bus.session, GOALS), "the operator's goto, sent right after, was answered"
 

@@ -24,37 +24,12 @@ import time
 import msgpack
 import zenoh
 
-sys.path.insert(0, sys.argv[2] if len(sys.argv) > 2 else ".")
+_ROOT = sys.argv[2] if len(sys.argv) > 2 else "."
+sys.path[:0] = [_ROOT, f"{_ROOT}/tests"]
 from common import keys, schema  # noqa: E402
+from zenoh_harness import client_config as config, opens  # noqa: E402
 
 MARK_SEQ = 1_000_000_000
-
-
-def config(endpoint: str, user=None, password=None, ca=None, cert=None, key=None) -> zenoh.Config:
-    c = zenoh.Config()
-    for path, value in {"mode": "client", "connect/endpoints": [endpoint], "listen/endpoints": [],
-                        "scouting/multicast/enabled": False, "connect/timeout_ms": 0,
-                        "connect/exit_on_failure": True}.items():
-        c.insert_json5(path, json.dumps(value))
-    if user is not None:
-        c.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
-        c.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
-    if ca:
-        c.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(ca))
-    if cert:
-        c.insert_json5("transport/link/tls/enable_mtls", "true")
-        c.insert_json5("transport/link/tls/connect_private_key", json.dumps(key))
-        c.insert_json5("transport/link/tls/connect_certificate", json.dumps(cert))
-    return c
-
-
-def opens(conf: zenoh.Config) -> bool:
-    try:
-        session = zenoh.open(conf)
-    except zenoh.ZError:
-        return False
-    session.close()
-    return True
 
 
 def main() -> int:
