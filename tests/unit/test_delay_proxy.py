@@ -296,8 +296,13 @@ def test_unreachable_upstream_resets_the_client(make_proxy):
         unused.bind((HOST, 0))
         dead_port = unused.getsockname()[1]  # bound, not listening: connections are refused
         proxy = make_proxy(upstream=(HOST, dead_port))
-        with _connect(proxy.listen_address[1]) as sock:
-            assert _closed_by_peer(sock)
+        try:
+            sock = _connect(proxy.listen_address[1])
+        except ConnectionResetError:
+            pass  # the reset came before connect() returned: on a loaded machine that happens (CI)
+        else:
+            with sock:
+                assert _closed_by_peer(sock)
     assert proxy.stats()["upstream_failures"] == 1
 
 
