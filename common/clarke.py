@@ -19,7 +19,7 @@ import numpy as np
 
 from .errors import ValidationError
 from .layout import JointLayout, symmetric_angles
-from .validate import finite_array, joint_count, positive
+from .validate import finite_array, joint_count, positive, real_array
 
 __all__ = [
     "clarke_from_joints", "joints_from_clarke", "modulus_from_joints", "arc_from_clarke",
@@ -59,7 +59,7 @@ def clarke_from_joints(rho, psi=None) -> np.ndarray:
     ndarray, shape (..., 2)
         :math:`[\\rho_\\mathrm{Re}, \\rho_\\mathrm{Im}]` [m].
     """
-    arr = np.asarray(rho, dtype=np.float64)
+    arr = real_array("rho", rho)
     if arr.ndim == 0:
         raise ValidationError(f"rho must have shape (..., n) with n >= 3, got a scalar {rho!r}")
     n = joint_count(arr.shape[-1], where="rho: ")
@@ -90,15 +90,25 @@ def joints_from_clarke(rho_bar, n: int, psi=None) -> np.ndarray:
     return _layout(joint_count(n), psi).joints_from_clarke(rho_bar)
 
 
-def modulus_from_joints(rho) -> np.ndarray:
+def modulus_from_joints(rho, project: bool = False) -> np.ndarray:
     """Modulus of the Clarke coordinates from joint values alone, eq. (13).
 
     .. math:: |\\bar\\rho| = \\sqrt{2/n}\\,\\sqrt{\\rho^\\top\\rho}
 
-    Valid for the symmetric layout eq. (1) and joint values obeying eq. (3).
+    Valid for the symmetric layout eq. (1) and joint values obeying eq. (3). Joint values
+    whose sum is not zero (beyond rounding: ``1e-9`` of their absolute sum) are refused, as
+    eq. (13) would then disagree with :func:`clarke_from_joints`; with ``project=True`` their
+    common mode (the mean) is removed first, which is what the transform itself discards.
     ``rho`` has shape ``(..., n)``; returns ``(...)`` [m].
     """
     arr = finite_array("rho", rho, min_last=3)
+    common = arr.sum(axis=-1)
+    if project:
+        arr = arr - (common / arr.shape[-1])[..., None]
+    elif np.any(np.abs(common) > 1e-9 * np.abs(arr).sum(axis=-1) + 1e-15):
+        worst = float(np.abs(common).max())
+        raise ValidationError(f"rho must sum to zero (eq. (3)) for eq. (13), got a sum of {worst:.3g} m; "
+                              f"pass project=True to remove the common mode first")
     n = arr.shape[-1]
     return np.sqrt(2.0 / n) * np.sqrt(np.einsum("...i,...i->...", arr, arr))
 

@@ -28,7 +28,7 @@ from functools import lru_cache
 import numpy as np
 
 from .errors import LayoutError, ValidationError
-from .validate import finite_array, joint_count, positive
+from .validate import finite_array, joint_count, positive, real_array
 
 # Relative singular-value threshold below which a layout counts as rank < 2.
 _RANK_TOL = 1e-9
@@ -147,7 +147,7 @@ def _apply(name: str, x, matrix_t: np.ndarray, width: int, out=None) -> np.ndarr
     NaN or Inf in ``x`` always yields a non-finite result (NaN*c = NaN, Inf*0 = NaN), so the
     input is only scanned, to name the bad entry, when the result is not finite.
     """
-    arr = np.asarray(x, dtype=np.float64)
+    arr = real_array(name, x)
     if arr.ndim == 0 or arr.shape[-1] != width:
         raise ValidationError(f"{name} must have shape (..., {width}), got {arr.shape}")
     out = np.matmul(arr, matrix_t, out=out)

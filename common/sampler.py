@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import ValidationError
 from .validate import non_negative, positive
 
 
@@ -49,8 +50,12 @@ def sample_clarke(rng: np.random.Generator, count: int | tuple[int, ...], *, phi
     """
     phi_max = positive("phi_max", phi_max)
     theta_max = non_negative("theta_max", theta_max)
+    if theta_max > np.pi:   # angles beyond pi wrap around: the planes would no longer be uniform
+        raise ValidationError(f"theta_max must be in [0, pi], got {theta_max!r}")
     d = positive("distance_m", distance_m)
     shape = (count,) if np.isscalar(count) else tuple(count)
+    if any(isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 0 for c in shape):
+        raise ValidationError(f"count must be a non-negative integer or a tuple of them, got {count!r}")
     u = rng.random(shape + (2,))
     radius = u[..., 0]
     if area_uniform:

@@ -36,7 +36,7 @@ import numpy as np
 
 from .errors import ValidationError
 from .layout import JointLayout
-from .validate import finite_array, non_negative, positive
+from .validate import finite_array, non_negative, positive, real_array
 
 #: :math:`\max_\tau s'(\tau) = 35/16`, at :math:`\tau = 1/2`.
 S1_MAX = 35.0 / 16.0
@@ -57,15 +57,17 @@ def path_primitive(tau):
     tau : array_like
         Time primitive :math:`\\tau = t/T`; values outside [0, 1] are clipped, so that
         :math:`s = 0` before the start and :math:`s = 1` after the end, all derivatives 0.
+        NaN and +-Inf are refused (an infinite time is no time on the path).
 
     Returns
     -------
     s, ds, dds, ddds : ndarray
         :math:`s, s', s'', s'''` (derivatives w.r.t. :math:`\\tau`), each of tau's shape.
     """
-    t = np.clip(np.asarray(tau, dtype=np.float64), 0.0, 1.0)
-    if not np.isfinite(t).all():
-        finite_array("tau", tau)
+    raw = real_array("tau", tau)
+    if not np.isfinite(raw).all():
+        finite_array("tau", raw)
+    t = np.clip(raw, 0.0, 1.0)
     # In-place arithmetic: on long arrays every temporary costs as much as the arithmetic.
     u = 1.0 - t
     u *= t                                   # u = tau (1 - tau)

@@ -14,17 +14,38 @@ def _show(value) -> str:
     return f"array of shape {arr.shape}"
 
 
+def real_array(name: str, value, where: str = "") -> np.ndarray:
+    """Return ``value`` as a float64 array, refusing what numpy would take silently or with its own words.
+
+    Refused, naming the parameter: strings and other non-numbers, ragged nested lists, booleans,
+    and complex values (a cast to float would drop the imaginary part). A float64 array passes
+    without a copy, so the check costs nothing on the hot paths.
+    """
+    if isinstance(value, np.ndarray) and value.dtype == np.float64:
+        return value
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError) as exc:   # ragged: "inhomogeneous shape"
+        raise ValidationError(f"{where}{name} must be a regular array of numbers (not ragged), "
+                              f"got {value!r:.80}") from exc
+    kind = arr.dtype.kind
+    if kind == "c":
+        raise ValidationError(f"{where}{name} must be real, got complex values {_show(value)}")
+    if kind == "b":
+        raise ValidationError(f"{where}{name} must be numbers, got booleans {_show(value)}")
+    if kind not in "iuf":
+        raise ValidationError(f"{where}{name} must be numeric, got {value!r:.80}")
+    return arr.astype(np.float64, copy=False)
+
+
 def finite_array(name: str, value, *, last_dim: int | None = None, min_last: int | None = None,
                  where: str = "") -> np.ndarray:
-    """Return ``value`` as a float64 array after checking shape and finiteness.
+    """Return ``value`` as a float64 array after checking type (:func:`real_array`), shape and finiteness.
 
     ``last_dim`` requires the trailing axis to have exactly that length; ``min_last``
     a minimum length. ``where`` prefixes the message (e.g. ``"segment 2: "``).
     """
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValidationError(f"{where}{name} must be numeric, got {value!r:.80}") from exc
+    arr = real_array(name, value, where)
     if last_dim is not None and (arr.ndim == 0 or arr.shape[-1] != last_dim):
         raise ValidationError(f"{where}{name} must have shape (..., {last_dim}), got {arr.shape}")
     if min_last is not None and (arr.ndim == 0 or arr.shape[-1] < min_last):

@@ -5,6 +5,9 @@ import pytest
 
 from common import validate
 from common.errors import ClarkeError, ConfigError, LayoutError, SchemaError, ValidationError
+from common.clarke import clarke_from_joints, joints_from_clarke, modulus_from_joints
+from common.sampler import sample_clarke
+from common.trajectory import path_primitive
 
 
 def test_exception_tree_matches_the_documented_hierarchy():
@@ -56,3 +59,32 @@ def test_valid_values_pass_through_converted():
     assert validate.joint_count(np.int64(5)) == 5 and type(validate.joint_count(np.int64(5))) is int
     arr = validate.finite_array("x", [1, 2, 3], last_dim=3, min_last=2)
     assert arr.dtype == np.float64 and arr.tolist() == [1.0, 2.0, 3.0]
+
+
+# --- the math API's bad-input edges (issue 14, item 5) -----------------------------------------
+
+@pytest.mark.parametrize("call,words", [
+    (lambda: clarke_from_joints("abc"), "rho must be numeric"),
+    (lambda: clarke_from_joints([[0.0, 1.0, -1.0], [1.0, 2.0]]), "rho must be a regular array of numbers"),
+    (lambda: clarke_from_joints(np.array([1j, 0.0, -1j])), "rho must be real, got complex"),
+    (lambda: clarke_from_joints([True, False, True]), "rho must be numbers, got booleans"),
+    (lambda: joints_from_clarke(np.array([1e-3j, 0.0]), 3), "rho_bar must be real"),
+    (lambda: path_primitive(np.inf), "tau must be finite"),
+    (lambda: path_primitive(-np.inf), "tau must be finite"),
+    (lambda: sample_clarke(np.random.default_rng(0), 3, phi_max=1.0, theta_max=3.5, distance_m=0.01),
+     r"theta_max must be in \[0, pi\]"),
+    (lambda: sample_clarke(np.random.default_rng(0), -2, phi_max=1.0, theta_max=1.0, distance_m=0.01),
+     "count must be a non-negative integer"),
+    (lambda: modulus_from_joints([0.003, 0.0, 0.0]), r"rho must sum to zero \(eq. \(3\)\)"),
+])
+def test_bad_input_at_the_math_edges_names_the_parameter(call, words):
+    with pytest.raises(ValidationError, match=words):
+        call()
+
+
+def test_modulus_projects_the_common_mode_when_asked_and_then_agrees_with_the_transform():
+    rho = np.array([0.004, -0.001, 0.0, 0.002, 0.001])
+    projected = modulus_from_joints(rho, project=True)
+    assert projected == pytest.approx(np.hypot(*clarke_from_joints(rho)), rel=1e-12)
+    balanced = rho - rho.mean()
+    assert modulus_from_joints(balanced) == pytest.approx(projected, rel=1e-12)
