@@ -83,8 +83,10 @@ def test_bad_input_at_the_math_edges_names_the_parameter(call, words):
 
 
 def test_modulus_projects_the_common_mode_when_asked_and_then_agrees_with_the_transform():
-    rho = np.array([0.004, -0.001, 0.0, 0.002, 0.001])
+    """Joint values of a robot (the decoder's range) plus a common-mode offset: projected, eq. (13) holds again."""
+    rho_bar = np.array([0.004, -0.0015])
+    rho = joints_from_clarke(rho_bar, 5) + 0.002
     projected = modulus_from_joints(rho, project=True)
+    assert projected == pytest.approx(np.hypot(*rho_bar), rel=1e-12)
     assert projected == pytest.approx(np.hypot(*clarke_from_joints(rho)), rel=1e-12)
-    balanced = rho - rho.mean()
-    assert modulus_from_joints(balanced) == pytest.approx(projected, rel=1e-12)
+    assert modulus_from_joints(rho - 0.002) == pytest.approx(projected, rel=1e-12)
