@@ -388,8 +388,9 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "certs" and not args.out and not args.print_acl:
         build_parser().error("certs: give --out DIR (or --print-acl ROBOT)")
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    from services.log_format import configure
+
+    configure(logging.DEBUG if args.verbose else logging.WARNING)
     try:
         return args.func(args)
     except ClarkeError as exc:
