@@ -19,6 +19,7 @@ def _out(line: str) -> None:
 
 
 def cmd_simulate(args) -> int:
+    """``clarke simulate``: the paper's demonstration offline, recordings, figures and summary."""
     from offline.simulate import run_simulation
 
     summary = run_simulation(args.out, seed=args.seed, segments=args.segments, mode=args.mode,
@@ -31,6 +32,7 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_demo(args) -> int:
+    """``clarke demo``: the paper's motion on the networked system (1 or 3 hosts, security off or on)."""
     from offline.demo import run_demo
 
     summary = run_demo(args.out, seed=args.seed, robot_file=args.robot, settle_s=args.settle,
@@ -43,6 +45,7 @@ def cmd_demo(args) -> int:
 
 
 def cmd_plot(args) -> int:
+    """``clarke plot``: the figures and summary of a recording."""
     from pathlib import Path
 
     from offline import figures
@@ -67,6 +70,7 @@ def cmd_plot(args) -> int:
 
 
 def cmd_recover(args) -> int:
+    """``clarke recover``: rewrite a recording cut short as a complete MCAP file."""
     from offline.recording import recover_recording
 
     r = recover_recording(args.recording, args.out)
@@ -78,6 +82,7 @@ def cmd_recover(args) -> int:
 
 
 def cmd_bench_net(args) -> int:
+    """``clarke bench-net``: latency per hop and segments sustained at 1 kHz."""
     from offline.bench_net import run
 
     counts = tuple(int(x) for x in args.segments.split(","))
@@ -90,6 +95,7 @@ def cmd_bench_net(args) -> int:
 
 
 def cmd_bench(args) -> int:
+    """``clarke bench``: throughput of the math and speed of the simulation."""
     from offline.bench import run_benchmarks
 
     run_benchmarks(quick=args.quick, progress=_out, pin_core=not args.no_pin)
@@ -160,6 +166,7 @@ def _check_writable(path: str, label: str) -> None:
 
 
 def cmd_run(args) -> int:
+    """``clarke run <service>``: one networked service until SIGINT/SIGTERM, after checking its settings."""
     import importlib
 
     from common.config import load_service_config, setting_origin
@@ -167,7 +174,7 @@ def cmd_run(args) -> int:
     cli = _settings_cli(args)
     settings, robot = load_service_config(cli)
     if args.service in ("bridge", "actuator-sim"):
-        from robot_bridge.can_protocol import check_robot_fits_protocol
+        from robot_bridge.frames import check_robot_fits_protocol
         check_robot_fits_protocol(robot)
     outputs = {"bridge": ("bus_log",), "recorder": ("recorder_path",)}.get(args.service, ())
     for name in outputs:
@@ -179,6 +186,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_status(args) -> int:
+    """``clarke status``: the live services per segment with their stats."""
     from common.config import load_service_config
     from services.status import collect_status, format_status
 
@@ -192,6 +200,7 @@ def cmd_status(args) -> int:
 
 
 def cmd_health(args) -> int:
+    """``clarke health``: exit 0 while the service's liveliness token is alive."""
     from common.config import load_service_config
     from services.status import healthy
 
@@ -218,8 +227,9 @@ def _service_of(pid: int) -> str | None:
 
 
 def cmd_dbc(args) -> int:
+    """``clarke dbc``: the CAN database of a robot file's frames."""
     from common.robot import load_robot
-    from robot_bridge.can_protocol import check_robot_fits_protocol
+    from robot_bridge.frames import check_robot_fits_protocol
     from robot_bridge.dbc import dbc_for_robot
 
     robot = load_robot(args.robot_file)
@@ -236,6 +246,7 @@ def cmd_dbc(args) -> int:
 
 
 def cmd_goto(args) -> int:
+    """``clarke goto``: ask the planner for a synchronized motion to the given goals."""
     from common.config import load_service_config
     from services.goto import goto
 
@@ -247,6 +258,7 @@ def cmd_goto(args) -> int:
 
 
 def cmd_bench_paths(args) -> int:
+    """``clarke bench-paths``: latency per message over the deployment's paths."""
     from offline.bench_paths import format_rows, run
 
     rows = run(count=args.count, rate_hz=args.rate, hosts=not args.no_hosts, progress=lambda r: _out(f"  {r}"))
@@ -255,6 +267,7 @@ def cmd_bench_paths(args) -> int:
 
 
 def cmd_certs(args) -> int:
+    """``clarke certs``: a CA, host certificates and per-role credentials (or print the access control)."""
     from common.security import ROLES, acl
 
     if args.print_acl:
@@ -275,10 +288,18 @@ def cmd_certs(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``clarke`` argument parser: one subcommand per ``cmd_*`` function."""
     p = argparse.ArgumentParser(prog="clarke", description=__doc__.splitlines()[0])
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = p.add_subparsers(dest="command", required=True, metavar="<subcommand>")
+    _add_offline_commands(sub)
+    _add_service_commands(sub)
+    _add_tool_commands(sub)
+    return p
 
+
+def _add_offline_commands(sub) -> None:
+    """Subcommands that run offline or start their own processes: simulate, demo, plot, recover, benches."""
     s = sub.add_parser("simulate", help="the paper's four-segment demonstration, offline, with figures")
     s.add_argument("--out", required=True, help="output folder (created)")
     s.add_argument("--seed", type=int, default=0, help="seed of the planner and the sensor noise (default 0)")
@@ -334,6 +355,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-hosts", action="store_true", help="loopback paths only (no root needed)")
     s.set_defaults(func=cmd_bench_paths)
 
+
+def _add_service_commands(sub) -> None:
+    """Subcommands on a running system: run a service, status, health, goto."""
     s = sub.add_parser("run", help="run one networked service until SIGINT/SIGTERM")
     s.add_argument("service", choices=SERVICES)
     _add_settings_flags(s)
@@ -352,6 +376,22 @@ def build_parser() -> argparse.ArgumentParser:
     _add_settings_flags(s)
     s.set_defaults(func=cmd_health)
 
+    s = sub.add_parser("goto", help="ask the planner to move segments to goals (synchronized)")
+    s.add_argument("--clarke", nargs=3, action="append", metavar=("SEG", "RE", "IM"),
+                   help="goal in Clarke coordinates [m]")
+    s.add_argument("--arc", nargs=3, action="append", metavar=("SEG", "KAPPA", "THETA"),
+                   help="goal as curvature [1/m] and bending-plane angle [rad] (eq. (9))")
+    s.add_argument("--bend", nargs=3, action="append", metavar=("SEG", "PHI", "THETA"),
+                   help="goal as bending angle [rad] and bending-plane angle [rad] (eq. (12))")
+    s.add_argument("--joints", nargs="+", action="append", metavar="SEG J",
+                   help="goal as the segment's joint values [m]: SEG J1 ... Jn")
+    s.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the planner")
+    _add_settings_flags(s)
+    s.set_defaults(func=cmd_goto)
+
+
+def _add_tool_commands(sub) -> None:
+    """Tools: the CAN database and the security material."""
     s = sub.add_parser("dbc", help="the CAN database (DBC) of a robot's frames, for cantools and bus tools")
     s.add_argument("--robot-file", dest="robot_file", default=None, help="robot file (default the paper's robot)")
     s.add_argument("--fd", action="store_true", help="CAN FD command frames (one per segment)")
@@ -369,22 +409,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--router", action="append", help="with --print-acl: a router's certificate name (repeatable)")
     s.set_defaults(func=cmd_certs)
 
-    s = sub.add_parser("goto", help="ask the planner to move segments to goals (synchronized)")
-    s.add_argument("--clarke", nargs=3, action="append", metavar=("SEG", "RE", "IM"),
-                   help="goal in Clarke coordinates [m]")
-    s.add_argument("--arc", nargs=3, action="append", metavar=("SEG", "KAPPA", "THETA"),
-                   help="goal as curvature [1/m] and bending-plane angle [rad] (eq. (9))")
-    s.add_argument("--bend", nargs=3, action="append", metavar=("SEG", "PHI", "THETA"),
-                   help="goal as bending angle [rad] and bending-plane angle [rad] (eq. (12))")
-    s.add_argument("--joints", nargs="+", action="append", metavar="SEG J",
-                   help="goal as the segment's joint values [m]: SEG J1 ... Jn")
-    s.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the planner")
-    _add_settings_flags(s)
-    s.set_defaults(func=cmd_goto)
-    return p
-
 
 def main(argv=None) -> int:
+    """Run the ``clarke`` command; a ClarkeError becomes one line on stderr and exit code 2."""
     args = build_parser().parse_args(argv)
     if args.command == "certs" and not args.out and not args.print_acl:
         build_parser().error("certs: give --out DIR (or --print-acl ROBOT)")
