@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 from _unit_support import D_TABLE_I, layouts, random_layout, seeds
 from common.errors import ValidationError
 from common.layout import JointLayout
-from common.replan import (MIN_SEARCH_S, PolyTrajectory, feasible, joint_peaks, plan_from_state,
-                           replan_coefficients, stopping_lower_bound)
+from common.replan import (MIN_SEARCH_S, PolyTrajectory, ReplanInput, ReplanResult, joint_peaks, plan_from_state,
+                           replan, replan_coefficients, replan_duration, stopping_lower_bound)
 from common.sampler import sample_clarke
 from common.trajectory import Trajectory, clarke_duration
 
@@ -54,6 +54,16 @@ def _plan_or_none(state, goal, layout, v_max, a_max, t0, **kwargs):
     except ValidationError as exc:
         assert "no feasible duration" in str(exc)
         return None
+
+
+def feasible(p0, v0, a0, j0, goal, layout, v_max, a_max, duration_s):
+    """Whether the replanning trajectory of duration T keeps every joint within the limits (test reference).
+
+    True iff the exact peaks of joint_peaks are <= v_max (1 + 1e-9) and <= a_max (1 + 1e-9),
+    the acceptance rule of the duration search (formerly common.replan.feasible).
+    """
+    v_peak, a_peak = joint_peaks(p0, v0, a0, j0, goal, layout, duration_s)
+    return v_peak <= v_max * (1 + REL_TOL) and a_peak <= a_max * (1 + REL_TOL)
 
 
 def _dense_joint_peaks(traj, layout, points=10_000):
