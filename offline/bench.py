@@ -46,6 +46,7 @@ def run_benchmarks(quick: bool = False, progress=print, pin_core: bool = True) -
     rows: list[dict] = []
 
     def report(name, value, unit, target=None, better="higher"):
+        """Print one benchmark's figures and keep them for the summary."""
         ok = "" if target is None else (
             "  meets target" if (value >= target if better == "higher" else value <= target) else "  BELOW TARGET")
         tgt = "" if target is None else f"  (target {'>=' if better == 'higher' else '<='} {target:.3g})"

@@ -72,6 +72,7 @@ class _System:
         self.stats[msg["service"]] = msg
 
     def wait_ready(self, timeout=30.0):
+        """Wait until every service of the chain publishes stats."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             c = self.stats.get("controller", {})
@@ -82,6 +83,7 @@ class _System:
         raise RuntimeError(f"services did not come up: have stats of {sorted(self.stats)}")
 
     def goto_all(self, segments: int):
+        """Send every segment to the same goal (a motion to keep the chain busy)."""
         args = []
         for s in range(segments):
             args += ["--bend", str(s), "1.0", str(0.7 * s)]
@@ -89,6 +91,7 @@ class _System:
                        capture_output=True, timeout=30)
 
     def close(self):
+        """Stop every process of the chain."""
         self.sub.undeclare()
         self.session.close()
         for p in reversed(self.procs):
@@ -156,6 +159,7 @@ def hop_latency(count: int = 3000, rate_hz: float = 1000.0, payload_size: int = 
         conf.insert_json5("connect/endpoints", f'["{ep}"]')
         with zenoh.open(conf) as session:
             def on_pong(sample):
+                """Record one round trip's time."""
                 now = time.time_ns()
                 data = sample.payload.to_bytes()
                 sent = int(data[:19])
@@ -223,6 +227,7 @@ def bridge_bench(rates_hz=(100.0, 1000.0), segments: int = 4, seconds: float = 8
 
 def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, realtime_priority: int = 0,
         only: str = "all") -> dict:
+    """The sustained-rate runs per segment count: late cycles, commands per measurement, CPU."""
     results = {"latency_100hz": {}, "rate_1khz": []}
     if realtime_priority:
         os.environ["CLARKE_REALTIME_PRIORITY"] = str(realtime_priority)

@@ -56,6 +56,7 @@ def _endpoint_main(argv: list[str]) -> int:
             got: list[float] = []
 
             def on_sample(sample):
+                """Latency of one received message: receipt time minus its stamp."""
                 got.append((time.time_ns() - msgpack.unpackb(sample.payload.to_bytes())["stamp"]) * 1e-9)
 
             sub = session.declare_subscriber(KEY, on_sample)
@@ -110,6 +111,7 @@ def _figures(name: str, lat: list[float]) -> dict:
 
 
 def run(count: int = 2000, rate_hz: float = 200.0, hosts: bool = True, progress=print) -> list[dict]:
+    """Measure every path; one row of figures per path (the three-host rows need root)."""
     from offline.deploy import Placement, Procs, free_port, prepare_security
 
     rows = []
@@ -169,6 +171,7 @@ def _three_hosts(tmp: Path, count: int, rate_hz: float, progress) -> list[dict]:
 
 
 def format_rows(rows: list[dict]) -> str:
+    """The rows as a fixed-width table."""
     lines = [f"{'path':34} {'n':>6} {'p50 [us]':>10} {'p99 [us]':>10} {'max [us]':>10}"]
     lines += [f"{r['path']:34} {r['n']:6d} {r['p50_us']:10.1f} {r['p99_us']:10.1f} {r['max_us']:10.1f}" for r in rows]
     return "\n".join(lines)

@@ -136,6 +136,7 @@ class _Pipe:
         self.eof_sent = False
 
     def push(self, data) -> None:
+        """Queue one chunk for release at its due time (never before the previous one)."""
         if self.dst.gone:
             return  # nowhere to deliver it any more
         proxy = self.proxy
@@ -152,11 +153,13 @@ class _Pipe:
         self.schedule()
 
     def schedule(self) -> None:
+        """Arm the timer for the next release."""
         if self.timer is not None or not self.queue or self.proxy.blackhole or self.dst_paused:
             return
         self.timer = self.proxy.loop.call_at(max(self.queue[0][1], self.floor), self.flush)
 
     def cancel(self) -> None:
+        """Drop the timer and everything queued."""
         if self.timer is not None:
             self.timer.cancel()
             self.timer = None
@@ -214,24 +217,30 @@ class _Side(asyncio.Protocol):
         inp.dst = self
 
     def connection_made(self, transport) -> None:
+        """asyncio: the socket is connected."""
         self.transport = transport
         self.conn.made(self)
 
     def data_received(self, data: bytes) -> None:
+        """asyncio: bytes arrived; they go to the other side's queue."""
         self.out.push(data)
 
     def eof_received(self) -> bool:
+        """asyncio: the peer closed its side; forwarded behind the data."""
         self.out.push(_EOF)
         return True  # keep the socket open: the other direction may still carry data
 
     def connection_lost(self, exc) -> None:
+        """asyncio: the socket is gone."""
         self.conn.lost(self, exc)
 
     def pause_writing(self) -> None:
+        """asyncio: this socket's send buffer is full: hold the releases to it."""
         self.inp.dst_paused = True
         self.inp.cancel()
 
     def resume_writing(self) -> None:
+        """asyncio: the send buffer drains again: releases resume."""
         self.inp.dst_paused = False
         self.inp.schedule()
 
@@ -249,9 +258,11 @@ class _Conn:
         self.dialling: asyncio.Task | None = None
 
     def pipes(self):
+        """Both directions of this connection."""
         return self.up, self.down
 
     def made(self, side: _Side) -> None:
+        """One side connected: start forwarding once both are."""
         if side is self.client:
             # Hold the client's bytes in its socket until there is somewhere to send them.
             side.transport.pause_reading()
@@ -279,6 +290,7 @@ class _Conn:
             self.client.transport.resume_reading()
 
     def lost(self, side: _Side, exc) -> None:
+        """One side lost: close the other after what is queued."""
         if self.closed:
             return
         if side is self.client and self.upstream.transport is None:
@@ -296,10 +308,12 @@ class _Conn:
         side.out.push(_RST if exc is not None else _CLOSE)
 
     def maybe_finished(self) -> None:
+        """Forget the connection once both sides are done."""
         if self.up.eof_sent and self.down.eof_sent:
             self.close(rst=False)
 
     def close(self, rst: bool) -> None:
+        """Close both sides (with RST if asked)."""
         if self.closed:
             return
         self.closed = True
@@ -366,6 +380,7 @@ class _Proxy:
             raise
 
     async def close(self) -> None:
+        """Close both sides (with RST if asked)."""
         for server in self._servers:
             server.close()
         for conn in list(self.conns):
@@ -515,13 +530,16 @@ class DelayProxy:
 
     @property
     def listen_address(self) -> tuple[str, int]:
+        """The address the proxy accepts connections on (the port actually bound)."""
         return self._core.listen_address
 
     @property
     def control_address(self) -> tuple[str, int] | None:
+        """The control port's address, or None."""
         return self._core.control_address
 
     def start(self) -> DelayProxy:
+        """Bind and run the event loop in a daemon thread; a bind error raises here."""
         if self._thread is not None:
             raise RuntimeError("DelayProxy already started")
         ready = threading.Event()
@@ -559,17 +577,21 @@ class DelayProxy:
 
     def set(self, *, delay_ms: float | None = None, jitter_ms: float | None = None,
             blackhole: bool | None = None) -> dict:
+        """Change delay, jitter or blackhole; the new state."""
         cmd = {k: v for k, v in (("delay_ms", delay_ms), ("jitter_ms", jitter_ms), ("blackhole", blackhole))
                if v is not None}
         return self._call(cmd)
 
     def reset(self) -> dict:
+        """Abort every open connection with RST; the new state."""
         return self._call({"reset": True})
 
     def stats(self) -> dict:
+        """Settings and counters now."""
         return self._call({"stats": True})
 
     def stop(self) -> None:
+        """Close everything and end the loop thread."""
         if self._thread is None:
             return
         self._loop.call_soon_threadsafe(self._loop.stop)
@@ -622,6 +644,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Command line: run the proxy until SIGTERM/SIGINT; exit 2 on bad arguments, 1 when the address is taken."""
     parser = _parser()
     args = parser.parse_args(argv)
     if args.upstream[1] == 0:
@@ -667,6 +690,7 @@ def _serve_forever(handler) -> tuple[socket.socket, int]:
     server = socket.create_server(("127.0.0.1", 0))
 
     def accept_loop():
+        """Accept control connections and answer their commands."""
         while True:
             try:
                 conn, _ = server.accept()
@@ -713,6 +737,7 @@ def measure_overhead(rounds: int = 1000, megabytes: int = 200) -> dict:
     ``python -c "from offline.delay_proxy import measure_overhead as m; print(m())"``.
     """
     def start_proxy(upstream_port: int) -> tuple[subprocess.Popen, int]:
+        """Start the proxy of the measurement in a process of its own."""
         proc = subprocess.Popen([sys.executable, "-m", "offline.delay_proxy", "--listen", "127.0.0.1:0",
                                  "--upstream", f"127.0.0.1:{upstream_port}"],
                                 stdout=subprocess.PIPE, text=True)
@@ -745,6 +770,7 @@ def measure_overhead(rounds: int = 1000, megabytes: int = 200) -> dict:
         sink_server.close()
 
     def pct(values, q):
+        """A percentile of a list of seconds, in microseconds."""
         return round(values[min(len(values) - 1, int(q * len(values)))] * 1e6, 1)
 
     return {"direct_p50_us": pct(direct, 0.5), "direct_p99_us": pct(direct, 0.99),

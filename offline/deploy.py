@@ -21,6 +21,7 @@ from common.errors import ClarkeError
 
 
 def free_port() -> int:
+    """A loopback TCP port that was free a moment ago."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -48,6 +49,7 @@ class Procs:
         return proc
 
     def get(self, name: str) -> subprocess.Popen:
+        """The running process ``name``."""
         return dict(self.procs)[name]
 
     def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
@@ -66,12 +68,14 @@ class Procs:
         return self.start(name, *args, argv=argv, **env)
 
     def check(self) -> None:
+        """Raise ClarkeError with its log's tail if a process ended that was not stopped on purpose."""
         for name, proc in self.procs:
             if proc.poll() is not None and proc.pid not in self._stopped:
                 tail = (self.logs / f"{name}.log").read_text()[-2000:]
                 raise ClarkeError(f"{name} exited with {proc.returncode}:\n{tail}")
 
     def stop_all(self) -> dict[str, float]:
+        """SIGTERM every process (last started first), SIGKILL after 5 s; seconds each took."""
         took = {}
         for name, proc in reversed(self.procs):
             if proc.poll() is None:
@@ -98,6 +102,7 @@ class Placement:
         self.endpoint, self.security_dir = endpoint, security_dir
 
     def env(self, name: str) -> dict:
+        """The environment of process ``name``: its endpoints and security settings."""
         out = {"CLARKE_ZENOH_CONNECT": self.endpoint}
         if name == "router":
             out["CLARKE_ZENOH_LISTEN"] = self.endpoint
@@ -118,9 +123,11 @@ class Placement:
         return out
 
     def argv(self, name: str, argv: list[str]) -> list[str]:
+        """The command line of process ``name`` (entering its host where there are hosts)."""
         return argv
 
     def tool(self, role: str, argv: list[str]) -> tuple[list[str], dict]:
+        """A one-shot tool's command line and environment, run as ``role``."""
         return argv, {"CLARKE_ZENOH_CONNECT": self.endpoint, **self._security_env(role)}
 
 
@@ -164,9 +171,11 @@ class HostsPlacement(Placement):
         return json.loads(done.stdout)
 
     def link_endpoint(self, host: str) -> str:
+        """Where ``host``'s router listens for the other router."""
         return f"{self.link}/{self.hosts.address(host)}:7448"
 
     def env(self, name: str) -> dict:
+        """The environment of process ``name``: its endpoints and security settings."""
         if name == "link-proxy":
             return {}
         host = self.HOST[name]
@@ -182,16 +191,19 @@ class HostsPlacement(Placement):
         return {**out, **self._security_env(role, host)}
 
     def argv(self, name: str, argv: list[str]) -> list[str]:
+        """The command line of process ``name`` (entering its host where there are hosts)."""
         if name.startswith("router-"):
             argv = [a if a != name else "router" for a in argv]
         return self.hosts.cmd(self.HOST[name], argv)
 
     def tool(self, role: str, argv: list[str]) -> tuple[list[str], dict]:
+        """A one-shot tool's command line and environment, run as ``role``."""
         env = self.env(role)
         return self.hosts.cmd(self.HOST[role], argv), env
 
 
 def run_tool(placement: Placement, role: str, args: list[str], env: dict, timeout: float) -> subprocess.CompletedProcess:
+    """Run ``clarke <args>`` as ``role`` on its host; the completed process."""
     argv, extra = placement.tool(role, [sys.executable, "-m", "cli.main", *args])
     return subprocess.run(argv, env={**env, **extra}, capture_output=True, text=True, timeout=timeout)
 
@@ -205,6 +217,7 @@ def status_report(placement: Placement, env: dict, wait_s: float = 0.5) -> dict 
 
 
 def live_services(placement: Placement, env: dict) -> set[str]:
+    """The names of the services ``clarke status`` lists (empty if it failed)."""
     report = status_report(placement, env)
     return {s["service"] for s in report["services"]} if report else set()
 

@@ -210,6 +210,7 @@ class PingResult:
 
     @property
     def received(self) -> int:
+        """How many replies came back."""
         return len(self.rtts)
 
     @property
