@@ -373,7 +373,7 @@ GOOD = dict(p0=[0.001, 0.0], v0=[0.001, 0.0], a0=[0.0, 0.001], j0=[0.0, 0.0], go
             layout=JointLayout.symmetric(5, D_TABLE_I), v_max=V_MAX, a_max=A_MAX, start_time_s=0.0)
 
 
-@pytest.mark.parametrize("override, fragments", [
+BAD_INPUTS = [
     (dict(p0=[0.0, 0.0, 0.0]), ["p0 must have shape (2,)", "(3,)"]),
     (dict(v0=[np.nan, 0.0]), ["v0 must be finite", "nan"]),
     (dict(a0=[[0.0, 0.0]]), ["a0 must have shape (2,)", "(1, 2)"]),
@@ -386,7 +386,10 @@ GOOD = dict(p0=[0.001, 0.0], v0=[0.001, 0.0], a0=[0.0, 0.001], j0=[0.0, 0.0], go
     (dict(min_duration_s=-1.0), ["min_duration_s must be >= 0", "-1.0"]),
     (dict(mode="fast"), ["mode must be one of", "'fast'"]),
     (dict(layout="symmetric"), ["layout must be a JointLayout", "str"]),
-], ids=lambda v: next(iter(v)) if isinstance(v, dict) else None)
+]
+
+
+@pytest.mark.parametrize("override, fragments", BAD_INPUTS, ids=lambda v: next(iter(v)) if isinstance(v, dict) else None)
 def test_plan_from_state_rejects_bad_inputs_naming_the_parameter(override, fragments):
     """Each bad input raises ValidationError whose message names the parameter and its bad value."""
     with pytest.raises(ValidationError) as info:
@@ -437,3 +440,84 @@ def test_helpers_validate_their_inputs(func, args, fragment):
     with pytest.raises(ValidationError) as info:
         func(*args)
     assert fragment in str(info.value)
+
+
+# --- the replan API: OK / INFEASIBLE / INVALID -------------------------------------------------------
+
+def _input(**override):
+    return ReplanInput(**{**GOOD, **override})
+
+
+@pytest.mark.parametrize("override, fragments", BAD_INPUTS, ids=lambda v: next(iter(v)) if isinstance(v, dict) else None)
+def test_replan_reports_bad_inputs_as_invalid_naming_the_parameter(override, fragments):
+    """Each bad input is INVALID (no trajectory, no exception) with the message plan_from_state raises; replan_duration agrees."""
+    result, traj, detail = replan(_input(**override))
+    assert result is ReplanResult.INVALID and traj is None
+    for fragment in fragments:
+        assert fragment in detail
+    assert replan_duration(_input(**override)) == (ReplanResult.INVALID, None, detail)
+
+
+def test_replan_rejects_a_goal_beyond_the_workspace_as_invalid():
+    """With phi_max_rad, a goal bending more than phi_max (|g| / d_ref) is INVALID; on the edge it is planned."""
+    layout = GOOD["layout"]
+    edge = np.array([layout.reference_distance_m * 2 * np.pi / 3, 0.0])
+    result, traj, detail = replan(_input(goal=edge * 1.01, phi_max_rad=2 * np.pi / 3, where="segment 1: "))
+    assert result is ReplanResult.INVALID and traj is None
+    assert detail.startswith("segment 1: goal bends") and "beyond phi_max = 2.094 rad" in detail
+    result, traj, _ = replan(_input(p0=ZERO, v0=ZERO, a0=ZERO, goal=edge, phi_max_rad=2 * np.pi / 3))
+    assert result is ReplanResult.OK and traj.duration_s > 0
+    assert replan(_input(phi_max_rad=0.0))[0] is ReplanResult.INVALID
+
+
+def test_replan_reports_a_state_without_a_feasible_duration_as_infeasible():
+    """No duration up to 1e4 s, or a state already beyond a limit: INFEASIBLE (retry later), not INVALID."""
+    layout = JointLayout.symmetric(3, D_TABLE_I)
+    inp = ReplanInput([0.0, 0.0], [0.0, 0.0], [0.0099, 0.0], [0.05, 0.0], [0.02, 0.0], layout, V_MAX, A_MAX)
+    result, traj, detail = replan(inp)
+    assert result is ReplanResult.INFEASIBLE and traj is None and "no feasible duration" in detail
+    assert replan_duration(inp) == (ReplanResult.INFEASIBLE, None, detail)
+    result, traj, detail = replan(_input(v0=[0.0101, 0.0], a0=[0.0, 0.0]))
+    assert result is ReplanResult.INFEASIBLE and traj is None and "v0 exceeds the joint limit" in detail
+    result, _, detail = replan(_input(min_duration_s=2e4))
+    assert result is ReplanResult.INFEASIBLE and "no feasible duration" in detail
+
+
+@settings(max_examples=50)
+@given(layout=layouts(), seed=seeds, lim=limits, rest=st.booleans(), mode=st.sampled_from(["paper", "exact"]))
+def test_replan_plan_from_state_and_replan_duration_agree_bit_for_bit(layout, seed, lim, rest, mode):
+    """replan's trajectory equals plan_from_state's (the checked constructor) exactly, and replan_duration is its duration."""
+    state, t0, goal = _mid_motion(np.random.default_rng(seed), layout, *lim)
+    if rest:
+        state = (state[0], ZERO, ZERO, ZERO)
+    inp = ReplanInput(*state, goal, layout, *lim, t0, mode=mode)
+    result, traj, detail = replan(inp)
+    duration = replan_duration(inp)
+    if result is not ReplanResult.OK:
+        assert not rest and result is ReplanResult.INFEASIBLE and duration == (result, None, detail)
+        return
+    assert detail == "" and duration == (ReplanResult.OK, traj.duration_s, "")
+    reference = plan_from_state(*state, goal, layout, *lim, t0, mode=mode)
+    checked = PolyTrajectory(traj.start_time_s, traj.duration_s, traj.coefficients, traj.goal)
+    assert traj.duration_s == reference.duration_s and traj.start_time_s == reference.start_time_s
+    np.testing.assert_array_equal(traj.coefficients, reference.coefficients)
+    t = np.linspace(t0 - 1.0, traj.end_time_s + 1.0, 101)
+    for ours, theirs, again in zip(traj.evaluate(t), reference.evaluate(t), checked.evaluate(t)):
+        np.testing.assert_array_equal(ours, theirs)
+        np.testing.assert_array_equal(ours, again)
+    assert traj.state_at(t0 + 0.5 * traj.duration_s) == checked.state_at(t0 + 0.5 * traj.duration_s)
+
+
+def test_replan_leaves_the_callers_arrays_alone():
+    """The trajectory owns read-only copies: the caller's goal and state arrays stay writable and unchanged."""
+    goal = np.array([0.01, 0.0])
+    p0 = np.array([0.001, 0.0])
+    result, traj, _ = replan(_input(p0=p0, goal=goal))
+    assert result is ReplanResult.OK
+    assert goal.flags.writeable and p0.flags.writeable
+    goal[0] = 0.5
+    assert traj.goal[0] == 0.01
+    with pytest.raises(ValueError):
+        traj.goal[0] = 1.0
+    with pytest.raises(FrozenInstanceError):
+        _input().goal = goal
