@@ -24,14 +24,14 @@ import json
 import os
 import time
 from dataclasses import replace
-from types import SimpleNamespace
 from pathlib import Path
+from types import SimpleNamespace
 
 from common.config import Settings
 from common.errors import ClarkeError
 from common.robot import load_robot
 from common.simulation import plan_demo_motion, simulate
-from robot_bridge.can_protocol import check_robot_fits_protocol
+from robot_bridge.frames import check_robot_fits_protocol
 
 from services.goto import goto
 from services.status import collect_status
@@ -39,6 +39,7 @@ from services.status import collect_status
 from . import figures
 from .deploy import (HostsPlacement, Placement, Procs, free_port, live_services, prepare_security, run_tool,
                      status_report)
+from .hosts import Hosts
 from .recording import read_recording, write_simulation
 from .summary import format_table, summarize
 
@@ -62,6 +63,96 @@ def _wait_services(robot, settings, names: list[str], timeout: float, procs: Pro
     raise ClarkeError(f"services not live after {timeout} s: {names}")
 
 
+def _check_choices(hosts: int, security: str) -> None:
+    if hosts not in (1, 3):
+        raise ClarkeError(f"--hosts must be 1 (loopback) or 3 (robot, ops, view as network namespaces), got {hosts}")
+    if security not in ("off", "on"):
+        raise ClarkeError(f"--security must be off or on, got {security!r}")
+    if hosts == 3:
+        from .hosts import check_root
+        check_root("clarke demo --hosts 3")
+
+
+def _service_env(motion, seed: int, robot_file, can_interface: str, can_channel: str) -> dict:
+    """The settings every process of the demo shares (its placement adds endpoints and security)."""
+    env = dict(os.environ, CLARKE_STATS_PERIOD_S="0.5", PYTHONUNBUFFERED="1",
+               CLARKE_SIM_START_CLARKE_M=",".join(repr(float(x)) for x in motion.starts.reshape(-1)),
+               CLARKE_PLANT_SEED=str(seed), CLARKE_CAN_INTERFACE=can_interface, CLARKE_CAN_CHANNEL=can_channel)
+    for name in list(env):
+        if name.startswith(("CLARKE_ZENOH_", "CLARKE_SECURITY")):
+            del env[name]   # the placement decides these
+    if robot_file:
+        env["CLARKE_ROBOT_FILE"] = str(robot_file)
+    return env
+
+
+def _placement(net, security_dir, link_proxy: bool) -> tuple[Placement, str, list[str]]:
+    """Where the processes go, a line saying so, and the routers to start."""
+    if net is not None:
+        placement: Placement = HostsPlacement(net, security_dir, link_proxy=link_proxy)
+        where = (f"hosts robot {net.address('robot')}, ops {net.address('ops')}, view {net.address('view')} "
+                 f"(network namespaces), routers linked over {placement.link}")
+        return placement, where, ["router-robot", "router-ops"]
+    if link_proxy:
+        raise ClarkeError("link_proxy needs --hosts 3: it sits on the link between the routers")
+    placement = Placement(f"tcp/127.0.0.1:{free_port()}", security_dir)
+    return placement, f"Zenoh router {placement.endpoint}", ["router"]
+
+
+def _start_system(procs: Procs, routers: list[str], recording: Path, bus_log: Path, can_interface: str,
+                  link_proxy: bool) -> list[str]:
+    """Start routers, recorder, bridge (and actuator-sim), controller, trajectory, planner; the names to wait for."""
+    if link_proxy:
+        procs.start("link-proxy", argv=procs.placement.proxy_argv())
+    for name in routers:
+        procs.start(name)
+    time.sleep(0.3)
+    procs.start("recorder", CLARKE_RECORDER_PATH=str(recording))
+    names = ["router", "recorder", "bridge", "controller", "trajectory", "planner"]
+    if can_interface == "socketcan":
+        procs.start("actuator-sim")
+        names.append("actuator-sim")
+    procs.start("bridge", CLARKE_BUS_LOG=str(bus_log))
+    for name in ("controller", "trajectory", "planner"):
+        procs.start(name)
+    return names
+
+
+def _send_goals(robot, settings, motion, placement: Placement, env: dict, tools: dict | None) -> dict:
+    """The goto of the sampled goals: in this process, or ``clarke goto`` as the operator on its host."""
+    goals = [(str(s), float(motion.goals[s, 0]), float(motion.goals[s, 1])) for s in range(len(robot.segments))]
+    if tools is None:
+        answer = goto(robot, settings, goals, [], [], [], timeout_s=10.0)
+    else:
+        args = ["goto", "--timeout", "10"] + [w for g in goals for w in ("--clarke", *map(str, g))]
+        done = run_tool(placement, "operator", args, env, timeout=60)
+        try:
+            answer = json.loads(done.stdout)
+        except ValueError:
+            raise ClarkeError(f"clarke goto failed ({done.returncode}): {done.stderr.strip()[-500:]}") from None
+    if not answer.get("ok"):
+        raise ClarkeError(f"the planner refused the goals: {answer.get('error')}")
+    return answer
+
+
+def _write_outputs(out: Path, robot, motion, seed: int, mode: str, settle_s: float, recording: Path, bus_log: Path,
+                   extra: dict, report: dict | None, progress) -> dict:
+    """Figures, the offline open-loop model and ``summary.json`` from the recording."""
+    closed = read_recording(recording)
+    open_res = simulate(robot, motion, seed, closed_loop=False, settle_s=settle_s)
+    write_simulation(out / "open_loop_model.mcap", open_res, {"loop": "open", "seed": seed, "mode": mode,
+                                                              "source": "clarke demo (offline PT1 model)"})
+    open_loop = read_recording(out / "open_loop_model.mcap")
+    paths = figures.draw_all(closed, out, open_loop=open_loop)
+    summary = summarize(closed, open_loop)
+    summary["overall"].update(bus_log=str(bus_log), rejected_in_recording=closed.rejected, **extra)
+    summary["services"] = (report or {}).get("services", [])
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    progress(format_table(summary))
+    progress("wrote " + ", ".join(p.name for p in paths) + f", summary.json, {recording.name}, {bus_log.name} to {out}")
+    return summary
+
+
 def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_file: str | None = None,
              settle_s: float = 2.0, can_interface: str = "virtual", can_channel: str = "vcan0",
              progress=print, hosts: int = 1, security: str = "off", link_proxy: bool = False,
@@ -74,88 +165,35 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
     multi-host tests inject their faults there. The summary's ``services`` holds every
     service's last stats (``clarke status --json``).
     """
-    if hosts not in (1, 3):
-        raise ClarkeError(f"--hosts must be 1 (loopback) or 3 (robot, ops, view as network namespaces), got {hosts}")
-    if security not in ("off", "on"):
-        raise ClarkeError(f"--security must be off or on, got {security!r}")
-    if hosts == 3:
-        from .hosts import check_root
-        check_root("clarke demo --hosts 3")
+    _check_choices(hosts, security)
     robot = load_robot(robot_file)
     check_robot_fits_protocol(robot)   # before any process starts: the bridge would refuse it
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    fw = robot.framework
-    mode = mode or fw.trajectory_mode
-    motion = plan_demo_motion(robot, seed, mode)
-    S = len(robot.segments)
-    env = dict(os.environ, CLARKE_STATS_PERIOD_S="0.5", PYTHONUNBUFFERED="1",
-               CLARKE_SIM_START_CLARKE_M=",".join(repr(float(x)) for x in motion.starts.reshape(-1)),
-               CLARKE_PLANT_SEED=str(seed), CLARKE_CAN_INTERFACE=can_interface, CLARKE_CAN_CHANNEL=can_channel)
-    for name in list(env):
-        if name.startswith(("CLARKE_ZENOH_", "CLARKE_SECURITY")):
-            del env[name]   # the placement decides these
-    if robot_file:
-        env["CLARKE_ROBOT_FILE"] = str(robot_file)
-    if mode != fw.trajectory_mode:
+    mode = mode or robot.framework.trajectory_mode
+    if mode != robot.framework.trajectory_mode:
         raise ValueError("the networked demo uses the robot file's trajectory_mode; pass a robot file to change it")
+    motion = plan_demo_motion(robot, seed, mode)
+    env = _service_env(motion, seed, robot_file, can_interface, can_channel)
     recording, bus_log = out / "recording.mcap", out / "bus.log"
     with contextlib.ExitStack() as stack:
-        net = None
-        if hosts == 3:
-            from .hosts import Hosts
-            net = stack.enter_context(Hosts(("robot", "ops", "view")))
-        security_dir = None
-        if security == "on":
-            security_dir = prepare_security(out / "security", net)
-        if net is not None:
-            placement: Placement = HostsPlacement(net, security_dir, link_proxy=link_proxy)
-            where = (f"hosts robot {net.address('robot')}, ops {net.address('ops')}, view {net.address('view')} "
-                     f"(network namespaces), routers linked over {placement.link}")
-            routers = ["router-robot", "router-ops"]
-        else:
-            placement = Placement(f"tcp/127.0.0.1:{free_port()}", security_dir)
-            where = f"Zenoh router {placement.endpoint}"
-            routers = ["router"]
-        progress(f"clarke demo: robot {robot.name!r}, {S} segments, seed {seed}, mode {mode}, {where}, security "
-                 f"{security}, CAN {can_interface}:{can_channel if can_interface == 'socketcan' else 'in-process'}")
+        net = stack.enter_context(Hosts(("robot", "ops", "view"))) if hosts == 3 else None
+        security_dir = prepare_security(out / "security", net) if security == "on" else None
+        placement, where, routers = _placement(net, security_dir, link_proxy)
+        progress(f"clarke demo: robot {robot.name!r}, {len(robot.segments)} segments, seed {seed}, mode {mode}, "
+                 f"{where}, security {security}, "
+                 f"CAN {can_interface}:{can_channel if can_interface == 'socketcan' else 'in-process'}")
         procs = Procs(env, out, progress, placement)
         t_start = time.monotonic()
         try:
-            if link_proxy:
-                if net is None:
-                    raise ClarkeError("link_proxy needs --hosts 3: it sits on the link between the routers")
-                procs.start("link-proxy", argv=placement.proxy_argv())
-            for name in routers:
-                procs.start(name)
-            time.sleep(0.3)
-            procs.start("recorder", CLARKE_RECORDER_PATH=str(recording))
-            names = ["router", "recorder", "bridge", "controller", "trajectory", "planner"]
-            if can_interface == "socketcan":
-                procs.start("actuator-sim")
-                names.append("actuator-sim")
-            procs.start("bridge", CLARKE_BUS_LOG=str(bus_log))
-            for name in ("controller", "trajectory", "planner"):
-                procs.start(name)
+            names = _start_system(procs, routers, recording, bus_log, can_interface, link_proxy)
             progress("started " + ", ".join(p for p, _ in procs.procs) + "; waiting until all are live")
             tools = env if (net is not None or security_dir is not None) else None
             settings = replace(Settings(), zenoh_connect=(placement.endpoint,))
             _wait_services(robot, settings, names, 60.0, procs, progress, env=tools)
             progress(f"all live after {time.monotonic() - t_start:.1f} s; holding the start configuration for 1 s")
             time.sleep(1.0)
-            goals = [(str(s), float(motion.goals[s, 0]), float(motion.goals[s, 1])) for s in range(S)]
-            if tools is None:
-                answer = goto(robot, settings, goals, [], [], [], timeout_s=10.0)
-            else:   # `clarke goto` as the operator, on the ops host
-                args = ["goto", "--timeout", "10"] + [w for g in goals for w in ("--clarke", *map(str, g))]
-                done = run_tool(placement, "operator", args, env, timeout=60)
-                try:
-                    answer = json.loads(done.stdout)
-                except ValueError:
-                    raise ClarkeError(f"clarke goto failed ({done.returncode}): {done.stderr.strip()[-500:]}") from None
-            if not answer.get("ok"):
-                raise ClarkeError(f"the planner refused the goals: {answer.get('error')}")
-            duration = answer["duration"]
+            duration = _send_goals(robot, settings, motion, placement, env, tools)["duration"]
             progress(f"goals sent: synchronized duration {duration:.3f} s (offline plan: {motion.trajectory.duration_s:.3f} s)")
             t_end = time.monotonic() + duration + settle_s + 0.1
             if during_motion is not None:
@@ -166,26 +204,10 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
                 left = t_end - time.monotonic()
                 progress(f"  moving: {max(0.0, duration + settle_s - left):5.1f} / {duration + settle_s:.1f} s")
                 time.sleep(min(1.0, max(left, 0.0)))
-            if tools is None:
-                report = collect_status(robot, settings, wait_s=1.0)
-            else:
-                report = status_report(placement, env, wait_s=1.0)
+            report = collect_status(robot, settings, wait_s=1.0) if tools is None else \
+                status_report(placement, env, wait_s=1.0)
         finally:
             took = procs.stop_all()
     progress("stopped every service: " + ", ".join(f"{n} {t:.2f} s" for n, t in took.items()))
-    closed = read_recording(recording)
-    open_res = simulate(robot, motion, seed, closed_loop=False, settle_s=settle_s)
-    write_simulation(out / "open_loop_model.mcap", open_res, {"loop": "open", "seed": seed, "mode": mode,
-                                                              "source": "clarke demo (offline PT1 model)"})
-    open_loop = read_recording(out / "open_loop_model.mcap")
-    paths = figures.draw_all(closed, out, open_loop=open_loop)
-    summary = summarize(closed, open_loop)
-    summary["overall"]["bus_log"] = str(bus_log)
-    summary["overall"]["rejected_in_recording"] = closed.rejected
-    summary["overall"]["hosts"] = hosts
-    summary["overall"]["security"] = security
-    summary["services"] = (report or {}).get("services", [])
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    progress(format_table(summary))
-    progress("wrote " + ", ".join(p.name for p in paths) + f", summary.json, {recording.name}, {bus_log.name} to {out}")
-    return summary
+    return _write_outputs(out, robot, motion, seed, mode, settle_s, recording, bus_log,
+                          {"hosts": hosts, "security": security}, report, progress)
