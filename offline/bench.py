@@ -31,7 +31,10 @@ def _best(fn, repeat: int) -> float:
 
 
 def run_benchmarks(quick: bool = False, progress=print, pin_core: bool = True) -> list[dict]:
-    """Run every benchmark, print one line each, return the rows as dicts."""
+    """Run every benchmark, print one line each, return the rows as dicts.
+
+    Long because it is a list: one timed block per benchmark, in the order of the printed table.
+    """
     where = _pin(pin_core)
     import numpy as np
 

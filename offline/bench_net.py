@@ -227,7 +227,11 @@ def bridge_bench(rates_hz=(100.0, 1000.0), segments: int = 4, seconds: float = 8
 
 def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, realtime_priority: int = 0,
         only: str = "all") -> dict:
-    """The sustained-rate runs per segment count: late cycles, commands per measurement, CPU."""
+    """The sustained-rate runs per segment count: late cycles, commands per measurement, CPU.
+
+    Long because it is one measurement protocol (start, warm up, measure, read counters, stop) per
+    segment count, kept together so the steps cannot drift apart.
+    """
     results = {"latency_100hz": {}, "rate_1khz": []}
     if realtime_priority:
         os.environ["CLARKE_REALTIME_PRIORITY"] = str(realtime_priority)

@@ -134,6 +134,9 @@ def make_certs(out: str | Path, hosts: dict[str, list[str]], days: int = 825,
     accept for a leaf certificate. Keys are EC P-256.
 
     Returns ``{"ca": {"cert": path, "key": path}, "<host>": {"cert": ..., "key": ...}, ...}``.
+
+    Long because every check is done before anything is written (a refusal leaves no half-made
+    folder), then each file is written in one place.
     """
     out = Path(out)
     if days < 1:

@@ -255,6 +255,9 @@ def figure_tracking(closed: Recording, open_loop: Recording | None, path) -> Pat
     ClarkeError
         A needed stream or field is missing, or ``open_loop`` has other segments or joint
         counts than ``closed``.
+
+    One function on purpose: it lays out the figure's panels in reading order, and split into pieces
+    the layout would be spread over helpers that each need the whole grid.
     """
     robot = closed.robot
     S = _segment_count(closed)
@@ -372,6 +375,9 @@ def figure_robot_sequence(rec: Recording, path, frames: int = 6) -> Path:
         ``frames`` is not a positive integer.
     ClarkeError
         A needed stream or field is missing.
+
+    One function on purpose: the frames, the camera and the legend share one 3D axes setup; split,
+    each piece would need all of it.
     """
     if isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1:
         raise ValidationError(f"frames must be an integer >= 1, got {frames!r}")

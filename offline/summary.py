@@ -57,6 +57,9 @@ def summarize(closed, open_loop=None, true_joints=None, true_joints_open=None) -
         The open-loop recording of the same motion, for comparison.
     true_joints, true_joints_open : list of (K, n) arrays, optional
         Noise-free plant joints per segment (simulation only), on the stamps of ``measured``.
+
+    Long because it fills one flat table of figures per segment in the order summary.json shows
+    them; each entry is one or two lines.
     """
     robot = closed.robot
     fw = robot.framework
