@@ -15,10 +15,10 @@ from common.errors import ConfigError
 from common.robot import RobotConfig
 from services.runtime import Service
 
-from . import can_protocol as cp
 from .actuator_sim import SimulatedActuators
 from .bridge import serve_faults
 from .bus import CanBus
+from .can_ids import Kind, acceptance_filter
 
 
 def main(robot: RobotConfig, settings: Settings) -> int:
@@ -28,8 +28,8 @@ def main(robot: RobotConfig, settings: Settings) -> int:
     segments = settings.segment_indices(len(robot.segments))
     with Service("actuator-sim", robot, settings, segments) as svc, \
             CanBus(settings.can_interface, settings.can_channel, fd=settings.can_fd,
-                   filters=cp.acceptance_filter((cp.Kind.COMMAND,), None if settings.can_robot_id < 0
-                                                else settings.can_robot_id)) as bus:
+                   filters=acceptance_filter((Kind.COMMAND,), None if settings.can_robot_id < 0
+                                             else settings.can_robot_id)) as bus:
         sim = SimulatedActuators(robot, settings, bus, segments)
         serve_faults(svc, robot, sim)
         svc.declare_alive()

@@ -51,8 +51,10 @@ from common.config import Settings
 from common.errors import ValidationError
 from common.robot import RobotConfig
 
-from . import can_protocol as cp
 from .bus import BusError, CanBus
+from .can_ids import Frame, Kind, frame_id, parse_id
+from .e2e import ACCEPTED, COUNTER_MODULUS, AliveCounters, E2EChecker, e2e_crc
+from .frames import FeedbackStatus, NodeState, decode, pack_heartbeat, raw_from_position_m
 
 log = logging.getLogger(__name__)
 
@@ -128,14 +130,14 @@ class SimulatedActuators:
                                          np.random.default_rng(seeds[s]))
             self.targets[s] = y0.copy()
         self.fault_rng = np.random.default_rng(seeds[-1])
-        self.counters = cp.AliveCounters()
-        self._feedback_ids = {s: [cp.frame_id(cp.Kind.FEEDBACK, s, j, self.robot_id) for j in range(robot.segments[s].n)]
+        self.counters = AliveCounters()
+        self._feedback_ids = {s: [frame_id(Kind.FEEDBACK, s, j, self.robot_id) for j in range(robot.segments[s].n)]
                               for s in self.segments}
         # A heartbeat depends on nothing but its node and counter: all 15 frames of each node.
-        self._heartbeat_frames = {(s, j): [cp.pack_heartbeat(s, j, cp.NodeState.OPERATIONAL, c, robot_id=self.robot_id)
-                                           for c in range(cp.COUNTER_MODULUS)]
+        self._heartbeat_frames = {(s, j): [pack_heartbeat(s, j, NodeState.OPERATIONAL, c, robot_id=self.robot_id)
+                                        for c in range(COUNTER_MODULUS)]
                                   for s in self.segments for j in range(robot.segments[s].n)}
-        self.checker = cp.E2EChecker()
+        self.checker = E2EChecker()
         self.lock = threading.Lock()
         self.silenced: set[tuple[int, int]] = set()
         self.drop_prob = self.corrupt_prob = self.delay_s = 0.0
@@ -220,22 +222,22 @@ class SimulatedActuators:
                     "sim_time_s": self.steps_done * self.step_s, "max_lateness_s": self.max_lateness_s}
 
     # ------------------------------------------------------------ bus
-    def handle(self, frame: cp.Frame, now_s: float) -> None:
+    def handle(self, frame: Frame, now_s: float) -> None:
         """Apply one received frame: command frames of our segments set joint targets."""
         try:
-            kind, segment, _, robot_id = cp.parse_id(frame.arbitration_id, frame.is_extended_id)
+            kind, segment, _, robot_id = parse_id(frame.arbitration_id, frame.is_extended_id)
         except Exception:
             self.counts["foreign"] += 1
             return
-        if kind != cp.Kind.COMMAND or segment not in self.nodes or robot_id != self.robot_id:
+        if kind != Kind.COMMAND or segment not in self.nodes or robot_id != self.robot_id:
             self.counts["foreign"] += 1
             return
         status = self.checker.check(frame, now_s)
-        if status not in cp.ACCEPTED:
+        if status not in ACCEPTED:
             self.counts[f"rejected_{status}"] += 1
             return
         try:
-            cmd = cp.decode(frame)
+            cmd = decode(frame)
         except ValidationError:          # valid CRC and counter, a field out of range
             self.counts["rejected_field"] += 1
             return
@@ -245,7 +247,7 @@ class SimulatedActuators:
             self.targets[segment][cmd.first_joint:cmd.first_joint + len(values)] = values
         self.counts["commands"] += 1
 
-    def _send(self, frame: cp.Frame) -> None:
+    def _send(self, frame: Frame) -> None:
         try:
             self.bus.send(frame)
         except BusError as exc:
@@ -253,7 +255,7 @@ class SimulatedActuators:
             if self.counts["send_errors"] in (1, 10, 100, 1000):
                 log.warning("actuator-sim: %s", exc)
 
-    def _receive(self) -> list[tuple[cp.Frame, float]]:
+    def _receive(self) -> list[tuple[Frame, float]]:
         """Every frame waiting on the bus, with its receive stamp [s, CLOCK_REALTIME]."""
         frames = []
         while True:
@@ -276,20 +278,20 @@ class SimulatedActuators:
         for s, values in measured.items():
             # The frames of pack_feedback, built from one vectorised fixed-point conversion per
             # segment (pack_feedback per frame costs most of the simulator's time).
-            raw, saturated = cp.raw_from_position_m(values)
+            raw, saturated = raw_from_position_m(values)
             for j, ident in enumerate(self._feedback_ids[s]):
                 if (s, j) in silenced:
                     continue
-                status = cp.FeedbackStatus.SATURATED if saturated[j] else 0
+                status = FeedbackStatus.SATURATED if saturated[j] else 0
                 body = bytes((self.counters.next(ident) | status << 4,)) + int(raw[j]).to_bytes(2, "little", signed=True)
-                crc = cp.e2e_crc(ident, body)
+                crc = e2e_crc(ident, body)
                 if drop and self.fault_rng.random() < drop:
                     self.counts["dropped"] += 1
                     continue
                 if corrupt and self.fault_rng.random() < corrupt:
                     crc ^= 0xA5
                     self.counts["corrupted"] += 1
-                frame = cp.Frame(ident, bytes((crc,)) + body, extended)
+                frame = Frame(ident, bytes((crc,)) + body, extended)
                 if delay > 0:
                     if len(self.delayed) >= MAX_DELAYED_FRAMES:
                         self.counts["delayed_dropped"] += 1
@@ -307,7 +309,7 @@ class SimulatedActuators:
 
     # ------------------------------------------------------------ schedule
     def tick(self, now_s: float, wall_now_s: float | None = None,
-             frames: list[tuple[cp.Frame, float]] | None = None) -> bool:
+             frames: list[tuple[Frame, float]] | None = None) -> bool:
         """One pass at monotonic time ``now_s`` [s]: integrate, take commands, send what is due.
 
         Command frames waiting in the receive queue take effect at the first step at or after

@@ -6,7 +6,7 @@ Pipeline per segment, in three pure stages and one bus stage:
    and never produces a frame);
 2. limits in Clarke space (:mod:`robot_bridge.limits`: workspace, then joint rate), decoded
    into joint targets with the segment's layout (eq. (6), any layout);
-3. command frames with CRC and alive counter (:mod:`robot_bridge.can_protocol`);
+3. command frames with CRC and alive counter (:mod:`robot_bridge.frames`, :mod:`robot_bridge.e2e`);
 4. the bus (:mod:`robot_bridge.bus`).
 
 Feedback frames are checked (CRC, counter, length: counted by outcome), and when every joint
@@ -42,9 +42,11 @@ from common.errors import SchemaError, ValidationError
 from common.robot import RobotConfig
 from services.runtime import Service
 
-from . import can_protocol as cp
 from .actuator_sim import SimulatedActuators
 from .bus import BusError, CanBus
+from .can_ids import Frame, Kind, acceptance_filter, parse_id
+from .e2e import ACCEPTED, AliveCounters, E2EChecker
+from .frames import decode, pack_command
 from .limits import SegmentLimiter
 
 
@@ -63,8 +65,8 @@ class Bridge:
         self.fd = settings.can_fd
         self.lock = threading.Lock()
         self.send_lock = threading.Lock()
-        self.counters = cp.AliveCounters()
-        self.checker = cp.E2EChecker()
+        self.counters = AliveCounters()
+        self.checker = E2EChecker()
         self.sample_time_s = settings.sample_time_s or robot.framework.sample_time_s
         self.limiter = {s: SegmentLimiter(robot.segments[s], robot, settings.rate_limit_factor)
                         for s in segments}
@@ -112,7 +114,7 @@ class Bridge:
         return True
 
     def _frames(self, s: int, joint_targets: np.ndarray):
-        frames, saturated = cp.pack_command(s, joint_targets, self.counters, fd=self.fd, robot_id=self.robot_id)
+        frames, saturated = pack_command(s, joint_targets, self.counters, fd=self.fd, robot_id=self.robot_id)
         if saturated.any():
             self.svc.stats.count("events", "saturated")
         return frames
@@ -282,29 +284,29 @@ class Bridge:
                                      holding=holding, silent_nodes=[f"S{s}J{j}" for s, j in sorted(self.silent)])
 
     # ------------------------------------------------------------ frames -> measured
-    def on_frame(self, frame: cp.Frame, rx_s: float) -> None:
+    def on_frame(self, frame: Frame, rx_s: float) -> None:
         try:
-            kind, s, index, robot_id = cp.parse_id(frame.arbitration_id, frame.is_extended_id)
+            kind, s, index, robot_id = parse_id(frame.arbitration_id, frame.is_extended_id)
         except Exception:
             self.svc.stats.count("events", "foreign_frame")
             return
-        if kind == cp.Kind.COMMAND or s not in self.limiter or robot_id != self.robot_id:
+        if kind == Kind.COMMAND or s not in self.limiter or robot_id != self.robot_id:
             self.svc.stats.count("events", "foreign_frame")
             return
         now = time.monotonic()
         status = self.checker.check(frame, now)
-        if status not in cp.ACCEPTED:
+        if status not in ACCEPTED:
             self.svc.stats.count("rejected", f"e2e_{status}")
             return
         try:
-            decoded = cp.decode(frame)
+            decoded = decode(frame)
         except ValidationError as exc:   # valid CRC and counter, but a field out of range
             self.svc.stats.count("rejected", "frame_field")
             self.svc.log.debug("bridge: %s", exc)
             return
         publish = None
         with self.lock:
-            if kind == cp.Kind.HEARTBEAT:
+            if kind == Kind.HEARTBEAT:
                 if (s, index) in self.heartbeat_s:
                     self.heartbeat_s[s, index] = now
                 return
@@ -352,7 +354,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
     with Service("bridge", robot, settings, segments) as svc:
         robot_id = None if settings.can_robot_id < 0 else settings.can_robot_id
         bus = CanBus(settings.can_interface, settings.can_channel, fd=settings.can_fd,
-                     filters=cp.acceptance_filter((cp.Kind.FEEDBACK, cp.Kind.HEARTBEAT), robot_id))
+                     filters=acceptance_filter((Kind.FEEDBACK, Kind.HEARTBEAT), robot_id))
         threads = []
         sim_bus = None
         try:
@@ -360,7 +362,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
                 bus.log_to(settings.bus_log)
             if settings.can_interface == "virtual":
                 sim_bus = CanBus("virtual", settings.can_channel, fd=settings.can_fd,
-                                 filters=cp.acceptance_filter((cp.Kind.COMMAND,), robot_id))
+                                 filters=acceptance_filter((Kind.COMMAND,), robot_id))
                 # Embedded, the simulated nodes share this process's interpreter with the bridge:
                 # at feedback every sample its receive fell seconds behind on 2 cores (measured),
                 # so by default they report every EMBEDDED_FEEDBACK_SAMPLES samples.

@@ -10,7 +10,7 @@ This is the only module of the project that imports python-can. Interfaces:
     sees the others' frames. The embedded default where the kernel has no SocketCAN: the bridge
     then runs the simulated actuator bus inside its own process.
 
-Frames cross this seam as :class:`robot_bridge.can_protocol.Frame` (plain data); errors of the
+Frames cross this seam as :class:`robot_bridge.can_ids.Frame` (plain data); errors of the
 bus surface as :class:`BusError` with the reason, never as python-can exceptions.
 """
 
@@ -24,7 +24,7 @@ import can
 
 from common.errors import ClarkeError
 
-from .can_protocol import Frame
+from .can_ids import Frame
 
 log = logging.getLogger(__name__)
 INTERFACES = ("socketcan", "virtual")

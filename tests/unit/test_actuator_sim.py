@@ -16,6 +16,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from can_support import unpack_command
 from common.config import Settings
 from common.errors import ValidationError
 from common.robot import paper_demo
@@ -153,7 +154,7 @@ def test_after_a_stall_the_nodes_are_where_the_pt1_would_be_in_real_time(rig):
         for frame in cp.pack_command(s, u, counters)[0]:
             bridge.send(frame)
     drive(sim, rec, 0.101, 0.101, origin)          # takes the command, effective from this tick
-    u_at = {s: cp.unpack_command(cp.pack_command(s, u, 0)[0], n=5) for s, u in targets.items()}  # fixed point
+    u_at = {s: unpack_command(cp.pack_command(s, u, 0)[0], n=5) for s, u in targets.items()}  # fixed point
     drive(sim, rec, 0.451, 0.460, origin)          # stalled for 350 ms after the command
     elapsed = 0.460 - 0.101
     assert sim.steps_done == round(0.460 / STEP_S)
@@ -176,7 +177,7 @@ def test_a_late_pass_applies_commands_from_their_receive_stamp(rig):
     assert len(stamps) == 2
     # The pass at 100.300 s (monotonic) sees the realtime clock 200 ms after the last frame arrived.
     sim.tick(100.300, wall_now_s=max(stamps) + 0.200)
-    u_at = cp.unpack_command(cp.pack_command(0, u, 0)[0], n=5)
+    u_at = unpack_command(cp.pack_command(0, u, 0)[0], n=5)
     arrived_step = math.ceil(round((0.300 - (max(stamps) + 0.200 - min(stamps))) / STEP_S, 6))
     expected = u_at * (1.0 - math.exp(-(300 - arrived_step) * STEP_S / t1))
     np.testing.assert_allclose(sim.nodes[0].position_m, expected, rtol=1e-9)

@@ -11,6 +11,7 @@ import msgpack
 import numpy as np
 import pytest
 
+from can_support import unpack_command
 from common import keys
 from common.config import Settings
 from common.robot import paper_demo
@@ -98,7 +99,7 @@ def test_a_command_becomes_frames_that_decode_to_the_layouts_joint_targets(rig):
     bridge.on_command(1, command(target), time.time_ns())
     frames = drain(listener)
     assert [cp.parse_id(f.arbitration_id, False)[:2] for f in frames] == [(cp.Kind.COMMAND, 1)] * 2
-    np.testing.assert_allclose(cp.unpack_command(frames, n=5), layout.joints_from_clarke(target), atol=0.5e-6)
+    np.testing.assert_allclose(unpack_command(frames, n=5), layout.joints_from_clarke(target), atol=0.5e-6)
 
 
 def test_a_command_before_any_feedback_is_refused_and_sends_nothing(rig):
@@ -118,7 +119,7 @@ def test_a_command_beyond_the_workspace_is_projected_onto_it_and_counted(rig):
     feed_joints(bridge, listener, 0, layout.joints_from_clarke(start), counters)
     bridge.limiter[0].rate_limit_m_s = 1e9           # isolate the workspace rule
     bridge.on_command(0, command([2 * edge, 0.0]), time.time_ns())
-    sent = cp.unpack_command(drain(listener), n=5)
+    sent = unpack_command(drain(listener), n=5)
     np.testing.assert_allclose(sent, layout.joints_from_clarke([edge, 0.0]), atol=0.5e-6)
     assert svc.stats.events["clamped_displacement"] == 1
 
@@ -136,7 +137,7 @@ def test_a_jump_is_rate_limited_along_its_direction(rig):
     t_call = time.monotonic()
     bridge.on_command(2, command([0.02, 0.0], seq=2), time.time_ns())
     t_sent = bridge.limiter[2].last_time_s            # after the send returned
-    sent = cp.unpack_command(drain(listener), n=5)
+    sent = unpack_command(drain(listener), n=5)
     # Decided between t_call and t_sent: the allowance r (t - t0) lies between these.
     r = bridge.limiter[2].rate_limit_m_s
     assert np.abs(sent).max() <= r * (t_sent - t0) + 1e-6
@@ -180,7 +181,7 @@ def test_the_watchdog_holds_the_last_target_with_fresh_counters(rig):
     bridge.send_due()
     held = drain(listener)
     assert len(held) == 2 * len(first)
-    np.testing.assert_allclose(cp.unpack_command(held[:2], n=5), cp.unpack_command(first, n=5))
+    np.testing.assert_allclose(unpack_command(held[:2], n=5), unpack_command(first, n=5))
     counters = [cp.decode(f).counter for f in [first[0], held[0], held[2]]]
     assert counters == [0, 1, 2]
     assert svc.stats.status.startswith("holding:3") and svc.stats.events["hold"] == 1
@@ -320,6 +321,6 @@ def test_commands_within_one_sample_are_coalesced_into_the_newest(slow_rig):
     time.sleep(bridge.sample_time_s)
     bridge.send_due()
     second = drain(listener)
-    np.testing.assert_allclose(cp.unpack_command(first, n=5), layout.joints_from_clarke([0.0001, 0.0]), atol=0.5e-6)
-    np.testing.assert_allclose(cp.unpack_command(second, n=5), layout.joints_from_clarke([0.0003, 0.0]), atol=0.5e-6)
+    np.testing.assert_allclose(unpack_command(first, n=5), layout.joints_from_clarke([0.0001, 0.0]), atol=0.5e-6)
+    np.testing.assert_allclose(unpack_command(second, n=5), layout.joints_from_clarke([0.0003, 0.0]), atol=0.5e-6)
     assert svc.stats.events["coalesced"] == 1

@@ -1,4 +1,4 @@
-"""CAN frames, ids, fixed point and E2E protection of the robot bridge (robot_bridge/can_protocol.py)."""
+"""CAN frames, ids, fixed point and E2E protection of the robot bridge (robot_bridge/can_ids.py, e2e.py, frames.py)."""
 
 import math
 
@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from can_support import reset, timed_out, unpack_command, unpack_feedback, unpack_heartbeat
 from common.errors import ValidationError
 from robot_bridge.can_protocol import (ACCEPTED, COUNTER_MODULUS, FD_LENGTHS, POSITION_MAX_M,
                                        POSITION_MIN_M, AliveCounter, AliveCounters, CommandFrame,
@@ -14,8 +15,7 @@ from robot_bridge.can_protocol import (ACCEPTED, COUNTER_MODULUS, FD_LENGTHS, PO
                                        HeartbeatFrame, Kind, NodeState, crc8_sae_j1850, decode,
                                        e2e_crc, frame_id, pack_command, pack_feedback,
                                        pack_heartbeat, parse_id, position_m_from_raw,
-                                       raw_from_position_m, unpack_command, unpack_feedback,
-                                       unpack_heartbeat)
+                                       raw_from_position_m)
 
 robot_ids = st.none() | st.integers(0, 255)
 segments = st.integers(0, 15)
@@ -449,17 +449,17 @@ def test_checker_times_out_silent_and_stale_ids():
     checker = E2EChecker()
     frames = _heartbeats([0, 1])
     ident = frames[0].arbitration_id
-    assert checker.timed_out(ident, 0.0, 0.1)
+    assert timed_out(checker, ident, 0.0, 0.1)
     assert checker.check(frames[0], 1.00) == "initial"
-    assert not checker.timed_out(ident, 1.05, 0.1)
-    assert checker.timed_out(ident, 1.11, 0.1)                      # silent
+    assert not timed_out(checker, ident, 1.05, 0.1)
+    assert timed_out(checker, ident, 1.11, 0.1)                      # silent
     assert checker.check(frames[1], 1.20) == "ok"
     for t in (1.25, 1.30, 1.35):
         assert checker.check(frames[1], t) == "repeated"            # stale: the node repeats itself
-    assert checker.timed_out(ident, 1.35, 0.1)
+    assert timed_out(checker, ident, 1.35, 0.1)
     assert checker.counts == {"initial": 1, "ok": 1, "repeated": 3}
     with pytest.raises(ValidationError):
-        checker.timed_out(ident, 1.0, 0.0)
+        timed_out(checker, ident, 1.0, 0.0)
     with pytest.raises(ValidationError):
         checker.check(frames[0], math.nan)
 
@@ -469,8 +469,8 @@ def test_checker_reset_forgets_an_id():
     checker = E2EChecker()
     frames = _heartbeats([4, 5])
     checker.check(frames[0], 0.0)
-    checker.reset(frames[0].arbitration_id)
-    assert checker.timed_out(frames[0].arbitration_id, 0.0, 1.0)
+    reset(checker, frames[0].arbitration_id)
+    assert timed_out(checker, frames[0].arbitration_id, 0.0, 1.0)
     assert checker.check(frames[1], 0.1) == "initial"
 
 
