@@ -230,7 +230,7 @@ def cmd_dbc(args) -> int:
     """``clarke dbc``: the CAN database of a robot file's frames."""
     from common.robot import load_robot
     from robot_bridge.frames import check_robot_fits_protocol
-    from robot_bridge.dbc import dbc_for_robot
+    from robot_bridge.tools.dbc import dbc_for_robot
 
     robot = load_robot(args.robot_file)
     check_robot_fits_protocol(robot)

@@ -1,4 +1,4 @@
-"""The generated DBC database (robot_bridge/dbc.py) and the worst-case bus load (robot_bridge/busload.py)."""
+"""The generated DBC database (robot_bridge/tools/dbc.py) and the worst-case bus load (robot_bridge/tools/busload.py)."""
 
 from pathlib import Path
 
@@ -12,11 +12,11 @@ cantools = pytest.importorskip("cantools")
 from can_support import unpack_command, unpack_feedback  # noqa: E402
 from common.errors import ValidationError  # noqa: E402
 from common.robot import RobotConfig, make_segment, paper_demo  # noqa: E402
-from robot_bridge.busload import (bus_load, classic_frame_bits, fd_frame_bits, frame_time_s,  # noqa: E402
-                                  load_table_markdown, max_rate_hz)
 from robot_bridge.can_protocol import (FD_LENGTHS, AliveCounters, FeedbackStatus, Kind, NodeState,  # noqa: E402
                                        frame_id, pack_command, pack_feedback, pack_heartbeat)
-from robot_bridge.dbc import dbc_for_robot, demo_dbc_path  # noqa: E402
+from robot_bridge.tools.busload import (bus_load, classic_frame_bits, fd_frame_bits, frame_time_s,  # noqa: E402
+                                        load_table_markdown, max_rate_hz)
+from robot_bridge.tools.dbc import dbc_for_robot, demo_dbc_path  # noqa: E402
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "can-protocol.md"
 TABLE_START, TABLE_END = "<!-- busload-table:start -->", "<!-- busload-table:end -->"
@@ -53,7 +53,7 @@ def _all_frames(robot, rng, fd=False, robot_id=None):
 # --- DBC -----------------------------------------------------------------------------------------
 
 def test_shipped_demo_dbc_equals_a_fresh_generation():
-    """robot_bridge/data/demo.dbc is exactly dbc_for_robot(paper_demo()) (regenerate: python -m robot_bridge.dbc)."""
+    """robot_bridge/data/demo.dbc is exactly dbc_for_robot(paper_demo()) (regenerate: python -m robot_bridge.tools.dbc)."""
     assert demo_dbc_path().read_text(encoding="ascii") == dbc_for_robot(paper_demo())
 
 
