@@ -6,8 +6,11 @@ Goals come from ``clarke goto`` (a query on ``clarke/<robot>/planner/goto``) or,
 
 Synchronization: for every segment of a request the planner computes the shortest duration
 its joint limits allow from its current desired state (the same computation as the trajectory
-service), takes the longest, and publishes every goal with one ``start_stamp`` (now +
-``planner_lead_s``) and that ``duration``.
+service, :func:`common.replan.replan_duration`, without building the trajectory), takes the
+longest, and publishes every goal with one ``start_stamp`` (now + ``planner_lead_s``) and that
+``duration``. A goal the replan finds ``INVALID`` (not finite, beyond ``phi_max``) rejects the
+request; one that is ``INFEASIBLE`` from the moving state gets the duration from rest at the
+current position (the trajectory service defers it until a replan exists).
 
 Request (msgpack map): ``{"v": 1, "goals": {"<segment>": [re, im], ...}}``.
 Reply: ``{"ok": true, "start_stamp": ns, "duration": s, "own_duration": {"<segment>": s}}`` or
@@ -16,6 +19,7 @@ Reply: ``{"ok": true, "start_stamp": ns, "duration": s, "own_duration": {"<segme
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 
@@ -25,10 +29,9 @@ import numpy as np
 from common import keys
 from common.config import Settings
 from common.errors import ClarkeError
-from common.replan import plan_from_state
+from common.replan import ReplanInput, ReplanResult, replan_duration
 from common.robot import RobotConfig
 from common.sampler import sample_clarke
-from common.trajectory import clarke_duration
 
 from .runtime import Service
 
@@ -68,20 +71,20 @@ class Planner:
             if s not in self.segments:
                 raise ClarkeError(f"segment {s} is not served by this planner (serves {self.segments})")
             seg = self.robot.segments[s]
-            if not (g.shape == (2,) and np.isfinite(g).all()):
-                raise ClarkeError(f"segment {s}: goal must be two finite numbers, got {g.tolist()}")
-            phi = float(np.hypot(*g)) / seg.reference_distance_m
-            if phi > fw.phi_max_rad * (1 + 1e-9):
-                raise ClarkeError(f"segment {s}: goal bends {phi:.3f} rad, beyond phi_max = {fw.phi_max_rad:.3f} rad")
             p, v, a = self.state(s)
-            try:
-                own[s] = plan_from_state(p, v, a, np.zeros(2), g, seg.layout, fw.v_max_m_s, fw.a_max_m_s2, 0.0,
-                                         min_duration_s=fw.t_user_s, mode=fw.trajectory_mode).duration_s
-            except ClarkeError:
+            inp = ReplanInput(p, v, a, np.zeros(2), g, seg.layout, fw.v_max_m_s, fw.a_max_m_s2,
+                              min_duration_s=fw.t_user_s, mode=fw.trajectory_mode, phi_max_rad=fw.phi_max_rad,
+                              where=f"segment {s}: ")
+            result, own[s], detail = replan_duration(inp)
+            if result is ReplanResult.INFEASIBLE:
                 # No replan from this moving state: the trajectory service defers the goal
-                # until one exists; plan with the duration from rest at the current position.
-                own[s] = clarke_duration(p, g, seg.layout, fw.v_max_m_s, fw.a_max_m_s2, fw.trajectory_mode,
-                                         fw.t_user_s)
+                # until one exists; plan with the duration from rest at the current position
+                # (eq. (17), which replan_duration gives from rest).
+                self.svc.stats.count("events", "replan_infeasible")
+                zero = np.zeros(2)
+                result, own[s], detail = replan_duration(dataclasses.replace(inp, v0=zero, a0=zero))
+            if result is not ReplanResult.OK:          # INVALID: a bad goal, rejected
+                raise ClarkeError(detail)
         if not own:
             raise ClarkeError("the request names no segment")
         duration = max(own.values())

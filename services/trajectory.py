@@ -11,13 +11,16 @@ arrives (else it is rejected, ``start_window``). A goal waits for the first tick
 its ``duration`` (the planner's synchronized duration) and at least what the segment's joint
 limits need. A goal that arrives during a motion replans from the desired state at the start
 instant: position, velocity, acceleration and jerk of the old motion are the initial values
-of the new one (:func:`common.replan.plan_from_state`, a degree-7 polynomial that reduces to
+of the new one (:func:`common.replan.replan`, a degree-7 polynomial that reduces to
 eq. (18) from rest), so the stream has no jump in position or velocity (nor acceleration).
 Some moving states admit no such polynomial within the limits (about one in five mid-motion
-instants of a Table I motion); the goal then waits, and the replan is tried again every
-``RETRY_S`` until it succeeds, at the latest when the running motion has come to rest, from
-where it always does (counted ``replan_deferred``). The newest goal replaces a waiting one.
-Goals beyond the workspace (bending angle above ``phi_max``) are rejected (``workspace``).
+instants of a Table I motion, ``INFEASIBLE``); the goal then waits, and the replan is tried
+again every ``RETRY_S`` until it succeeds, at the latest when the running motion has come to
+rest, from where it always does (event ``replan_deferred`` once per waiting goal, event
+``replan_infeasible`` per failed attempt). A goal the replan finds ``INVALID`` (a bad value:
+retrying cannot help) is dropped, never retried (event ``goal_refused_invalid``). The newest
+goal replaces a waiting one. Goals beyond the workspace (bending angle above ``phi_max``) are
+rejected on arrival (``workspace``).
 """
 
 from __future__ import annotations
@@ -27,8 +30,8 @@ import time
 import numpy as np
 
 from common import keys
-from common.errors import ClarkeError, SchemaError
-from common.replan import plan_from_state
+from common.errors import SchemaError
+from common.replan import ReplanInput, ReplanResult, replan
 from common.config import Settings
 from common.robot import RobotConfig, SegmentDesign
 
@@ -70,20 +73,24 @@ class SegmentMotion:
                                            f"beyond phi_max = {self.fw.phi_max_rad:.3f} rad")
         return g
 
-    def start(self, goal: np.ndarray, start_t: float, min_duration_s: float, mode: str) -> float:
-        """Replan from the state at ``start_t`` to ``goal``; returns the duration [s].
+    def start(self, goal: np.ndarray, start_t: float, min_duration_s: float,
+              mode: str) -> tuple[ReplanResult, float | None, str]:
+        """Replan from the state at ``start_t`` to ``goal``: ``(result, duration [s] or None, detail)``.
 
-        Raises SchemaError (``no_state``) before any state is known, ClarkeError when no
-        feasible replan exists from the current state.
+        On ``OK`` the new motion runs; on ``INFEASIBLE`` (retry later) and ``INVALID`` (reject)
+        the running one continues. Raises SchemaError (``no_state``) before any state is known.
         """
         st = self.state(start_t)
         if st is None:
             raise SchemaError("no_state", f"segment {self.segment.index}: no measured position yet to start from")
         p, v, a, j = (np.array(x, dtype=float) for x in st)
-        self.motion = plan_from_state(p, v, a, j, goal, self.segment.layout, self.fw.v_max_m_s,
-                                      self.fw.a_max_m_s2, start_t, min_duration_s=min_duration_s, mode=mode)
-        self.hold = None
-        return self.motion.duration_s
+        result, motion, detail = replan(ReplanInput(p, v, a, j, goal, self.segment.layout, self.fw.v_max_m_s,
+                                                    self.fw.a_max_m_s2, start_t, min_duration_s, mode,
+                                                    where=f"segment {self.segment.index}: "))
+        if result is not ReplanResult.OK:
+            return result, None, detail
+        self.motion, self.hold = motion, None
+        return result, motion.duration_s, detail
 
 
 def main(robot: RobotConfig, settings: Settings) -> int:
@@ -141,17 +148,26 @@ def main(robot: RobotConfig, settings: Settings) -> int:
                 motion = motions[s]
                 start_ns = max(msg.get("start_stamp", stamp), stamp)
                 try:
-                    duration = motion.start(msg["goal"], motion.t(start_ns), msg.get("duration", 0.0), mode)
+                    result, duration, detail = motion.start(msg["goal"], motion.t(start_ns),
+                                                            msg.get("duration", 0.0), mode)
                 except SchemaError as exc:                 # no state to start from (yet)
                     del waiting[s]
+                    deferred.discard(s)
                     svc.stats.count("events", f"goal_refused_{exc.reason}")
                     svc.log.warning("segment %d: goal refused: %s", s, exc)
                     continue
-                except ClarkeError as exc:                 # no feasible replan from this state yet
+                if result is ReplanResult.INVALID:         # a bad value: rejected, never retried
+                    del waiting[s]
+                    deferred.discard(s)
+                    svc.stats.count("events", "goal_refused_invalid")
+                    svc.log.warning("segment %d: goal refused: %s", s, detail)
+                    continue
+                if result is ReplanResult.INFEASIBLE:      # no feasible replan from this state yet
+                    svc.stats.count("events", "replan_infeasible")
                     if s not in deferred:
                         deferred.add(s)
                         svc.stats.count("events", "replan_deferred")
-                        svc.log.info("segment %d: replan deferred: %s", s, exc)
+                        svc.log.info("segment %d: replan deferred: %s", s, detail)
                     retry_at[s] = stamp + int(RETRY_S * 1e9)
                     continue
                 del waiting[s]
