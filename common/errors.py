@@ -7,6 +7,7 @@
      |    +-- LayoutError             a joint layout cannot represent two Clarke coordinates
      +-- SchemaError (ValueError)     a wire message is malformed; ``reason`` is a short tag
      +-- ConfigError (ValueError)     a configuration file or setting is wrong
+     +-- BusError                     the CAN bus refused a frame or failed (robot_bridge.bus)
 
 Messages name the offending parameter and value, and the segment where one is known,
 e.g. ``segment 2: v_max must be > 0, got -0.01``.
