@@ -8,6 +8,12 @@ Layout (``<robot>`` a single key chunk, ``<segment>`` the index 0..S-1 from base
     clarke/<robot>/<segment>/measured                  bridge     -> controller
     clarke/<robot>/<segment>/external/<source>/joints  external robot design -> encoder
     clarke/<robot>/description                         queryable: the robot's design
+    clarke/<robot>/live/<service>/<segments>/<instance>  liveliness token of a service instance
+    clarke/<robot>/stats/<service>/<instance>          periodic statistics of a service instance
+    clarke/<robot>/planner/goto                        queryable: goal requests (clarke goto)
+    clarke/<robot>/actuator-sim/faults                 queryable: simulated bus faults (tests)
+
+Patterns (``*_pattern``) are key expressions for subscribers; ``parse_*`` split keys back.
 """
 
 from __future__ import annotations
@@ -60,6 +66,18 @@ def parse_segment_key(key: str) -> tuple[str, int, str]:
     return parts[1], int(parts[2]), parts[3]
 
 
+def segment_pattern(robot: str, kind: str) -> str:
+    """``clarke/<robot>/*/<kind>``: every segment's key of ``kind`` (a key expression, not a key)."""
+    if kind not in KINDS:
+        raise ValidationError(f"kind must be one of {KINDS}, got {kind!r}")
+    return f"{ROOT}/{_chunk('robot', robot)}/*/{kind}"
+
+
+def robot_pattern(robot: str) -> str:
+    """``clarke/<robot>/**``: every key of the robot (what the recorder subscribes)."""
+    return f"{ROOT}/{_chunk('robot', robot)}/**"
+
+
 def external_state_key(robot: str, segment: int, source: str) -> str:
     """``clarke/<robot>/<segment>/external/<source>/state``: the framework's state in that design's joints."""
     return f"{ROOT}/{_chunk('robot', robot)}/{_segment(segment)}/external/{_chunk('source', source)}/state"
@@ -75,7 +93,20 @@ def liveliness_key(robot: str, service: str, segments: str, instance: str) -> st
 
 
 def liveliness_pattern(robot: str) -> str:
+    """``clarke/<robot>/live/**``: every liveliness token of the robot."""
     return f"{ROOT}/{_chunk('robot', robot)}/live/**"
+
+
+def parse_liveliness_key(key: str) -> tuple[str, str, str, str]:
+    """Split ``clarke/<robot>/live/<service>/<segments>/<instance>`` into ``(robot, service, segments, instance)``.
+
+    ``segments`` stays compact (:func:`expand_segments` lists them). Anything else raises ValidationError.
+    """
+    parts = str(key).split("/")
+    if (len(parts) != 6 or parts[0] != ROOT or parts[2] != "live"
+            or any(not p or _FORBIDDEN & set(p) for p in parts)):
+        raise ValidationError(f"not a liveliness key clarke/<robot>/live/<service>/<segments>/<instance>: {key!r}")
+    return parts[1], parts[3], parts[4], parts[5]
 
 
 def stats_key(robot: str, service: str, instance: str) -> str:
@@ -84,6 +115,7 @@ def stats_key(robot: str, service: str, instance: str) -> str:
 
 
 def stats_pattern(robot: str) -> str:
+    """``clarke/<robot>/stats/**``: every stats key of the robot."""
     return f"{ROOT}/{_chunk('robot', robot)}/stats/**"
 
 
@@ -106,6 +138,17 @@ def compact_segments(segments) -> str:
         if s is not None:
             start = prev = s
     return "_".join(runs)
+
+
+def expand_segments(compact: str) -> list[int]:
+    """The inverse of :func:`compact_segments`: ``"0-3"`` -> ``[0, 1, 2, 3]``, ``"none"`` -> ``[]``."""
+    if compact == "none":
+        return []
+    out = []
+    for run in compact.split("_"):
+        lo, _, hi = run.partition("-")
+        out.extend(range(int(lo), int(hi or lo) + 1))
+    return out
 
 
 def actuator_faults_key(robot: str) -> str:

@@ -23,6 +23,7 @@ from pathlib import Path
 import msgpack
 import zenoh
 
+from common import keys
 from common.config import Settings
 from common.errors import ClarkeError
 from common.robot import RobotConfig
@@ -54,9 +55,10 @@ def _open_recorder(path: Path, robot: RobotConfig) -> McapRecorder:
 def main(robot: RobotConfig, settings: Settings) -> int:
     path = Path(settings.recorder_path)
     with _open_recorder(path, robot) as rec, Service("recorder", robot, settings, []) as svc:
-        sub = svc.subscribe_raw(f"clarke/{robot.name}/**", zenoh.handlers.RingChannel(65536))
+        pattern = keys.robot_pattern(robot.name)
+        sub = svc.subscribe_raw(pattern, zenoh.handlers.RingChannel(65536))
         svc.declare_alive()
-        svc.log.info("recording clarke/%s/** to %s", robot.name, path)
+        svc.log.info("recording %s to %s", pattern, path)
 
         def drain():
             while (sample := sub.try_recv()) is not None:

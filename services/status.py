@@ -10,9 +10,10 @@ import zenoh
 
 from common import keys
 from common.config import Settings
+from common.errors import ValidationError
 from common.robot import RobotConfig
 
-from .runtime import open_session
+from .session import instance_prefix, open_session
 
 
 def collect_status(robot: RobotConfig, settings: Settings, wait_s: float | None = None) -> dict:
@@ -49,9 +50,10 @@ def collect_status(robot: RobotConfig, settings: Settings, wait_s: float | None 
             live_sub.undeclare()
     alive = []
     for key, present in tokens.items():
-        parts = key.split("/")
-        if present and len(parts) == 6:
-            alive.append({"service": parts[3], "segments": parts[4], "instance": parts[5]})
+        parsed = _liveliness(key) if present else None
+        if parsed is not None:
+            _robot, service, segments, instance = parsed
+            alive.append({"service": service, "segments": segments, "instance": instance})
     services = []
     for a in sorted(alive, key=lambda x: (x["service"], x["instance"])):
         st = stats.get(f"{a['service']}/{a['instance']}", {})
@@ -60,20 +62,18 @@ def collect_status(robot: RobotConfig, settings: Settings, wait_s: float | None 
     for entry in services:
         segs = entry["stats"].get("segments")
         if segs is None:
-            segs = _expand(entry["segments"])
+            segs = keys.expand_segments(entry["segments"])
         for s in segs:
             by_segment.setdefault(str(s), []).append(entry["service"])
     return {"robot": robot.name, "services": services, "by_segment": by_segment, "stamp": time.time_ns()}
 
 
-def _expand(compact: str) -> list[int]:
-    if compact == "none":
-        return []
-    out = []
-    for run in compact.split("_"):
-        lo, _, hi = run.partition("-")
-        out.extend(range(int(lo), int(hi or lo) + 1))
-    return out
+def _liveliness(key: str) -> tuple[str, str, str, str] | None:
+    """``(robot, service, segments, instance)`` of a liveliness key, None for any other key."""
+    try:
+        return keys.parse_liveliness_key(key)
+    except ValidationError:
+        return None
 
 
 def _rate(st: dict, table: str) -> str:
@@ -107,17 +107,14 @@ def healthy(robot: RobotConfig, settings: Settings, service: str, pid: int = 1, 
     """Whether a liveliness token of ``service`` run by process ``pid`` on this host is alive.
 
     For container health checks: the service is PID 1 of its container, and instance ids
-    start with ``<hostname>-<pid>-`` (see :func:`services.runtime.instance_prefix`).
+    start with ``<hostname>-<pid>-`` (see :func:`services.session.instance_prefix`).
     """
-    from .runtime import instance_prefix
-
     prefix = instance_prefix(pid)
     found = threading.Event()
 
     def on_token(sample):
-        parts = str(sample.key_expr).split("/")
-        if sample.kind == zenoh.SampleKind.PUT and len(parts) == 6 and parts[3] == service \
-                and parts[5].startswith(prefix):
+        parsed = _liveliness(str(sample.key_expr)) if sample.kind == zenoh.SampleKind.PUT else None
+        if parsed is not None and parsed[1] == service and parsed[3].startswith(prefix):
             found.set()
 
     with open_session(settings, "viewer", robot.name) as session:

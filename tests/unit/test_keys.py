@@ -97,3 +97,51 @@ def test_parse_segment_key_accepts_only_keys_segment_key_builds(key):
     except ValidationError:
         return
     assert segment_key(*parts) == key
+
+
+def test_patterns_follow_the_documented_layout():
+    """segment_pattern, robot_pattern, liveliness_pattern and stats_pattern are key expressions of one robot."""
+    from common.keys import liveliness_pattern, robot_pattern, segment_pattern, stats_pattern
+
+    assert segment_pattern("demo", "measured") == "clarke/demo/*/measured"
+    assert robot_pattern("demo") == "clarke/demo/**"
+    assert liveliness_pattern("demo") == "clarke/demo/live/**"
+    assert stats_pattern("demo") == "clarke/demo/stats/**"
+    with pytest.raises(ValidationError, match="kind must be one of"):
+        segment_pattern("demo", "joints")
+    for build in (lambda: segment_pattern("a/b", "goal"), lambda: robot_pattern("*")):
+        with pytest.raises(ValidationError, match="robot must be a non-empty key chunk"):
+            build()
+
+
+@given(robot=chunks, service=chunks, segments=st.lists(segments, max_size=6), instance=chunks)
+def test_parse_liveliness_key_inverts_liveliness_key(robot, service, segments, instance):
+    """parse_liveliness_key(liveliness_key(r, s, c, i)) == (r, s, c, i); expand_segments inverts compact_segments."""
+    from common.keys import compact_segments, expand_segments, liveliness_key, parse_liveliness_key
+
+    compact = compact_segments(segments)
+    assert parse_liveliness_key(liveliness_key(robot, service, compact, instance)) == (robot, service, compact,
+                                                                                       instance)
+    assert expand_segments(compact) == sorted(set(segments))
+
+
+@pytest.mark.parametrize("key", [
+    "clarke/demo/live/planner/0-3", "clarke/demo/live/planner/0-3/host-1-ab/x", "zenoh/demo/live/planner/0-3/h",
+    "clarke/demo/stats/planner/0-3/h", "clarke/demo/live//0-3/h", "clarke//live/planner/0-3/h",
+    "clarke/demo/live/planner/0-3/*", "clarke/demo/live/planner/**/h", "", "clarke/demo/0/goal",
+])
+def test_parse_liveliness_key_rejects_other_keys(key):
+    """Keys that are not clarke/<robot>/live/<service>/<segments>/<instance> raise ValidationError quoting the key."""
+    from common.keys import parse_liveliness_key
+
+    with pytest.raises(ValidationError, match="not a liveliness key"):
+        parse_liveliness_key(key)
+
+
+def test_expand_segments_examples():
+    from common.keys import expand_segments
+
+    assert expand_segments("none") == []
+    assert expand_segments("0-3") == [0, 1, 2, 3]
+    assert expand_segments("0_2") == [0, 2]
+    assert expand_segments("0-1_4_6-7") == [0, 1, 4, 6, 7]
