@@ -105,6 +105,15 @@ class Settings:
         """Parse ``segments`` ("all", "2", "0-3", "0,2-3") against a robot with ``count`` segments."""
         return parse_segments(self.segments, count)
 
+    def sample_time_for(self, robot) -> float:
+        """The control loop's sample time [s]: ``sample_time_s``, else the robot file's ``framework.sample_time_s``."""
+        return self.sample_time_s or robot.framework.sample_time_s
+
+    @property
+    def robot_id(self) -> int | None:
+        """The robot id carried by 29-bit CAN ids (``can_robot_id``), None for 11-bit ids (``can_robot_id`` < 0)."""
+        return None if self.can_robot_id < 0 else self.can_robot_id
+
 
 _SECTIONS = {"zenoh": {"zenoh_mode", "zenoh_connect", "zenoh_listen", "zenoh_config", "zenoh_multicast_scouting",
                        "zenoh_router_connect"},

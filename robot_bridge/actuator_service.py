@@ -28,8 +28,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
     segments = settings.segment_indices(len(robot.segments))
     with Service("actuator-sim", robot, settings, segments) as svc, \
             CanBus(settings.can_interface, settings.can_channel, fd=settings.can_fd,
-                   filters=acceptance_filter((Kind.COMMAND,), None if settings.can_robot_id < 0
-                                             else settings.can_robot_id)) as bus:
+                   filters=acceptance_filter((Kind.COMMAND,), settings.robot_id)) as bus:
         sim = SimulatedActuators(robot, settings, bus, segments)
         serve_faults(svc, robot, sim)
         svc.declare_alive()

@@ -61,13 +61,13 @@ SEND_INTERVAL, SEND_TOLERANCE = 0.7, 0.5
 class Bridge:
     def __init__(self, svc: Service, robot: RobotConfig, settings: Settings, segments: list[int], bus: CanBus):
         self.svc, self.robot, self.settings, self.segments, self.bus = svc, robot, settings, segments, bus
-        self.robot_id = None if settings.can_robot_id < 0 else settings.can_robot_id
+        self.robot_id = settings.robot_id
         self.fd = settings.can_fd
         self.lock = threading.Lock()
         self.send_lock = threading.Lock()
         self.counters = AliveCounters()
         self.checker = E2EChecker()
-        self.sample_time_s = settings.sample_time_s or robot.framework.sample_time_s
+        self.sample_time_s = settings.sample_time_for(robot)
         self.limiter = {s: SegmentLimiter(robot.segments[s], robot, settings.rate_limit_factor)
                         for s in segments}
         self.last_command_s: dict[int, float | None] = {s: None for s in segments}
@@ -352,7 +352,7 @@ class Bridge:
 def main(robot: RobotConfig, settings: Settings) -> int:
     segments = settings.segment_indices(len(robot.segments))
     with Service("bridge", robot, settings, segments) as svc:
-        robot_id = None if settings.can_robot_id < 0 else settings.can_robot_id
+        robot_id = settings.robot_id
         bus = CanBus(settings.can_interface, settings.can_channel, fd=settings.can_fd,
                      filters=acceptance_filter((Kind.FEEDBACK, Kind.HEARTBEAT), robot_id))
         threads = []
@@ -366,7 +366,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
                 # Embedded, the simulated nodes share this process's interpreter with the bridge:
                 # at feedback every sample its receive fell seconds behind on 2 cores (measured),
                 # so by default they report every EMBEDDED_FEEDBACK_SAMPLES samples.
-                ts = settings.sample_time_s or robot.framework.sample_time_s
+                ts = settings.sample_time_for(robot)
                 sim_settings = replace(settings, sim_feedback_period_s=settings.sim_feedback_period_s
                                        or EMBEDDED_FEEDBACK_SAMPLES * ts)
                 sim = SimulatedActuators(robot, sim_settings, sim_bus)

@@ -40,7 +40,7 @@ ZERO = np.zeros((1, 2))
 def main(robot: RobotConfig, settings: Settings) -> int:
     segments = settings.segment_indices(len(robot.segments))
     fw = robot.framework
-    ts = settings.sample_time_s or fw.sample_time_s
+    ts = settings.sample_time_for(robot)
     with Service("controller", robot, settings, segments) as svc:
         ctl = {s: ClarkeController(fw.k_p, robot.plant.time_constant_s, ts, k_d=fw.k_d_s) for s in segments}
         out = {s: svc.publisher(keys.segment_key(robot.name, s, "command"), "command") for s in segments}

@@ -86,7 +86,7 @@ class Service:
     def __enter__(self) -> "Service":
         # Another thread holding the GIL (stats, a Zenoh callback) delays the control loop by up
         # to the switch interval (5 ms by default): keep it well below the sample time.
-        period = self.settings.sample_time_s or self.robot.framework.sample_time_s
+        period = self.settings.sample_time_for(self.robot)
         sys.setswitchinterval(min(sys.getswitchinterval(), max(period / 10.0, 1e-4)))
         if self._handle_signals:
             for sig in (signal.SIGINT, signal.SIGTERM):

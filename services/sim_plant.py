@@ -22,7 +22,7 @@ from .schedule import PeriodicSchedule
 
 def main(robot: RobotConfig, settings: Settings) -> int:
     segments = settings.segment_indices(len(robot.segments))
-    ts = settings.sample_time_s or robot.framework.sample_time_s
+    ts = settings.sample_time_for(robot)
     plant = robot.plant
     with Service("sim-plant", robot, settings, segments) as svc:
         seeds = np.random.SeedSequence(settings.plant_seed).spawn(len(robot.segments))
