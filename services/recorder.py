@@ -7,7 +7,7 @@ the main thread.
 
 Crash safety: the header and the metadata are on disk before the first message, and the
 messages go into chunks that close after at most ``CHUNK_AGE_S`` of wall-clock time, 0.5 s
-of log time or 1 MiB (:class:`offline.recording.McapRecorder`), each flushed to the file
+of log time or 1 MiB (:class:`services.recording_writer.McapRecorder`), each flushed to the file
 when it closes. A recorder killed at any moment (kill -9) leaves a file whose every message
 received more than about ``CHUNK_AGE_S`` + 20 ms before the kill is intact: ``clarke plot``
 reads it as it is, ``clarke recover`` rewrites it as a complete file. The flush is not an
@@ -27,8 +27,7 @@ from common import keys
 from common.config import Settings
 from common.errors import ClarkeError
 from common.robot import RobotConfig
-from offline.recording import McapRecorder
-
+from .recording_writer import McapRecorder
 from .runtime import Service
 
 DRAIN_PERIOD_S = 0.02
