@@ -13,7 +13,7 @@ from common.config import Settings
 from common.errors import ClarkeError
 from common.robot import RobotConfig
 
-from .runtime import open_session
+from .session import open_session
 
 
 def _segment(robot: RobotConfig, value) -> int:
