@@ -362,7 +362,7 @@ def check_settings_for_robot(s: Settings, robot, label=None) -> None:
             where = f"segment {seg}" if seg >= count else f"joint {joint} of segment {seg}"
             have = f"{count} segments" if seg >= count else f"{robot.segments[seg].n} joints"
             raise ConfigError(f"{label('sim_silence')}: there is no {where} (the robot has {have})")
-    feedback_s = s.sim_feedback_period_s or s.sample_time_s or robot.framework.sample_time_s
+    feedback_s = s.sim_feedback_period_s or s.sample_time_for(robot)
     for name, period_s in (("sim_feedback_period_s", feedback_s), ("heartbeat_period_s", s.heartbeat_period_s)):
         if s.sim_step_s > period_s * (1 + 1e-9):
             raise ConfigError(f"{label('sim_step_s')} = {s.sim_step_s!r} must not exceed the "
@@ -483,7 +483,7 @@ def load_service_config(cli: dict[str, Any] | None = None, environ=None):
         from .keys import _chunk
         try:
             robot = replace(robot, name=_chunk("robot", settings.robot))
-        except ValueError as exc:
+        except ValueError:
             raise ConfigError(f"{label('robot')} must be a non-empty key chunk without / * ? $ # or space, "
                               f"got {settings.robot!r}") from None
     check_settings_for_robot(settings, robot, label)

@@ -114,9 +114,9 @@ class SimulatedActuators:
         self.robot, self.bus = robot, bus
         self.segments = list(range(len(robot.segments))) if segments is None else segments
         self.step_s = settings.sim_step_s
-        self.feedback_period_s = settings.sim_feedback_period_s or settings.sample_time_s or robot.framework.sample_time_s
+        self.feedback_period_s = settings.sim_feedback_period_s or settings.sample_time_for(robot)
         self.heartbeat_period_s = settings.heartbeat_period_s
-        self.robot_id = None if settings.can_robot_id < 0 else settings.can_robot_id
+        self.robot_id = settings.robot_id
         self.fd = settings.can_fd
         plant = robot.plant
         seeds = np.random.SeedSequence(settings.plant_seed).spawn(len(robot.segments) + 1)

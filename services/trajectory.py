@@ -95,7 +95,7 @@ class SegmentMotion:
 
 def main(robot: RobotConfig, settings: Settings) -> int:
     segments = settings.segment_indices(len(robot.segments))
-    ts = settings.sample_time_s or robot.framework.sample_time_s
+    ts = settings.sample_time_for(robot)
     mode = robot.framework.trajectory_mode
     with Service("trajectory", robot, settings, segments) as svc:
         epoch_ns = time.time_ns()
