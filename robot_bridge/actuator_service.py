@@ -22,6 +22,7 @@ from .can_ids import Kind, acceptance_filter
 
 
 def main(robot: RobotConfig, settings: Settings) -> int:
+    """Run the simulated actuator bus on SocketCAN (its own process) until stopped."""
     if settings.can_interface == "virtual":
         raise ConfigError("actuator-sim on the virtual interface would be alone in its process: "
                           "use can_interface=socketcan, or run the bridge, which embeds the simulated bus")

@@ -59,6 +59,7 @@ SEND_INTERVAL, SEND_TOLERANCE = 0.7, 0.5
 
 
 class Bridge:
+    """Commands to frame sets (limits, gate, freshness), feedback to measurements, the node watchdog."""
     def __init__(self, svc: Service, robot: RobotConfig, settings: Settings, segments: list[int], bus: CanBus):
         self.svc, self.robot, self.settings, self.segments, self.bus = svc, robot, settings, segments, bus
         self.robot_id = settings.robot_id
@@ -285,6 +286,7 @@ class Bridge:
 
     # ------------------------------------------------------------ frames -> measured
     def on_frame(self, frame: Frame, rx_s: float) -> None:
+        """Handle one received frame: feedback, heartbeat or foreign."""
         try:
             kind, s, index, robot_id = parse_id(frame.arbitration_id, frame.is_extended_id)
         except Exception:
@@ -331,6 +333,7 @@ class Bridge:
             self.svc.stats.latency("feedback_to_measured", time.time() - publish[2])
 
     def rx_loop(self) -> None:
+        """Receive frames until stopped; a bus error is logged and retried."""
         errors = 0
         while not self.svc.stop.is_set():
             try:
@@ -350,6 +353,7 @@ class Bridge:
 
 
 def main(robot: RobotConfig, settings: Settings) -> int:
+    """Run the robot bridge for the segments of ``settings`` until stopped."""
     segments = settings.segment_indices(len(robot.segments))
     with Service("bridge", robot, settings, segments) as svc:
         robot_id = settings.robot_id
@@ -399,6 +403,7 @@ def serve_faults(svc: Service, robot: RobotConfig, sim: SimulatedActuators) -> N
     """Queryable ``clarke/<robot>/actuator-sim/faults``: msgpack ``{"silence": [[s, j]], "unsilence": ...,
     "drop_prob": p, "corrupt_prob": p, "delay_s": d}``; answers with the faults now in force."""
     def on_query(query):
+        """Apply a fault request to the simulated bus and answer with the faults in force."""
         try:
             req = msgpack.unpackb(query.payload.to_bytes(), raw=False) if query.payload is not None else {}
             if not isinstance(req, dict):

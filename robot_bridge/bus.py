@@ -59,6 +59,7 @@ class CanBus:
         self._log_writer = can.CanutilsLogWriter(path, channel=self.channel)
 
     def send(self, frame: Frame, timeout: float | None = 0.01) -> None:
+        """Put one frame on the bus (BusError when it cannot)."""
         msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=frame.is_extended_id,
                           is_fd=frame.is_fd, bitrate_switch=frame.is_fd, channel=self.channel)
         msg.timestamp = time.time()  # when the frame is handed to the bus (the log's time)
@@ -88,6 +89,7 @@ class CanBus:
                 self._log_writer.on_message_received(msg)
 
     def close(self) -> None:
+        """Shut the bus down."""
         with self._log_lock:
             if self._log_writer is not None:
                 self._log_writer.stop()

@@ -38,6 +38,7 @@ ZERO = np.zeros((1, 2))
 
 
 def main(robot: RobotConfig, settings: Settings) -> int:
+    """Run the controller (Sec. V) for the segments of ``settings`` until stopped."""
     segments = settings.segment_indices(len(robot.segments))
     fw = robot.framework
     ts = settings.sample_time_for(robot)
@@ -50,6 +51,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
         desired = svc.subscribe_segments("desired", segments, poll=True, latest_only=True)
 
         def on_measured(s, msg, now):
+            """One control step per accepted measurement: the command from the latest desired state."""
             with lock:
                 desired.poll()
                 d = desired[s].latest

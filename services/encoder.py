@@ -33,6 +33,7 @@ from .runtime import Service
 
 
 def external_layout(settings: Settings) -> JointLayout:
+    """The external robot's joint layout from the encoder settings (ConfigError when it cannot carry Clarke coordinates)."""
     try:
         psi = settings.encoder_psi_rad or symmetric_angles(settings.encoder_n)
         layout = JointLayout(psi, settings.encoder_distance_m, where="external design: ")
@@ -44,6 +45,7 @@ def external_layout(settings: Settings) -> JointLayout:
 
 
 def main(robot: RobotConfig, settings: Settings) -> int:
+    """Run the encoder: an external design's joints in, Clarke goals or desired states out."""
     segments = settings.segment_indices(len(robot.segments))
     ext = external_layout(settings)
     source = settings.encoder_source
@@ -52,11 +54,13 @@ def main(robot: RobotConfig, settings: Settings) -> int:
             out = {s: svc.publisher(keys.segment_key(robot.name, s, "goal"), "goal") for s in segments}
 
             def on_joints(msg, now, s):
+                """One external joint message as a goal: its Clarke coordinates in the external layout."""
                 out[s].put(position=ext.clarke_from_joints(np.array(msg["joints"])))
         else:
             out = {s: svc.publisher(keys.segment_key(robot.name, s, "desired"), "desired") for s in segments}
 
             def on_joints(msg, now, s):
+                """One external joint message (with its rates) as a desired state in Clarke coordinates."""
                 zero = np.zeros(ext.n)
                 out[s].put(msg["stamp"], position=ext.clarke_from_joints(np.array(msg["joints"])),
                            velocity=ext.clarke_from_joints(np.array(msg.get("velocity", zero))),
@@ -67,6 +71,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
                           on_message=lambda msg, now, s=s: on_joints(msg, now, s), joints=ext.n)
 
         def on_measured(s, msg, now):
+            """Publish the external design's joint state of the measured Clarke coordinates."""
             state[s].put(msg["stamp"], joints=ext.joints_from_clarke(np.array(msg["position"])))
         svc.subscribe_segments("measured", segments, on_message=on_measured, joints=lambda s: robot.segments[s].n)
         svc.declare_alive()

@@ -41,6 +41,7 @@ def goals_from_args(robot: RobotConfig, clarke, arc, bend, joints) -> dict[int, 
     goals: dict[int, list[float]] = {}
 
     def add(s, g):
+        """One segment's goal; a second goal for the same segment is an error."""
         if s in goals:
             raise ClarkeError(f"segment {s} has more than one goal")
         goals[s] = [float(g[0]), float(g[1])]

@@ -22,6 +22,7 @@ class FieldsFormatter(logging.Formatter):
         self._with_fields = logging.Formatter(f"{BASE} [%(service)s %(robot)s/%(segments)s]: %(message)s")
 
     def format(self, record: logging.LogRecord) -> str:
+        """The line, with the fields when the record carries them."""
         if all(hasattr(record, name) for name in ("service", "robot", "segments")):
             return self._with_fields.format(record)
         return super().format(record)

@@ -50,6 +50,7 @@ class Planner:
         self.busy_until_ns = 0
 
     def state(self, s: int):
+        """The segment's current state for a replan: the desired one if fresh, else the measured one."""
         self.desired.poll()
         self.measured.poll()
         d = self.desired[s]
@@ -61,6 +62,7 @@ class Planner:
         raise ClarkeError(f"segment {s}: no desired or measured state known yet")
 
     def plan(self, goals: dict[int, np.ndarray]) -> dict:
+        """Plan synchronized goals (one plan at a time); the reply for the requester."""
         with self.lock:  # query callbacks and the sampler loop may plan at once
             return self._plan(goals)
 
@@ -98,6 +100,7 @@ class Planner:
                 "own_duration": {str(s): t for s, t in own.items()}}
 
     def on_query(self, query) -> None:
+        """Answer one goto request (always: ok with the duration, or the error)."""
         try:
             payload = query.payload.to_bytes() if query.payload is not None else b""
             req = msgpack.unpackb(payload, raw=False)
@@ -126,6 +129,7 @@ class Planner:
 
 
 def main(robot: RobotConfig, settings: Settings) -> int:
+    """Run the planner: goto requests (and the sampler, if chosen) to synchronized goals."""
     segments = settings.segment_indices(len(robot.segments))
     fw = robot.framework
     with Service("planner", robot, settings, segments) as svc:

@@ -52,6 +52,7 @@ def _open_recorder(path: Path, robot: RobotConfig) -> McapRecorder:
 
 
 def main(robot: RobotConfig, settings: Settings) -> int:
+    """Run the recorder: every message of the robot into the MCAP file, chunk by chunk."""
     path = Path(settings.recorder_path)
     with _open_recorder(path, robot) as rec, Service("recorder", robot, settings, []) as svc:
         pattern = keys.robot_pattern(robot.name)
@@ -60,6 +61,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
         svc.log.info("recording %s to %s", pattern, path)
 
         def drain():
+            """Write every waiting sample; close the chunk when it is old enough."""
             while (sample := sub.try_recv()) is not None:
                 payload = sample.payload.to_bytes()
                 stamp = _stamp(payload)

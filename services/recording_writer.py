@@ -89,6 +89,7 @@ class McapRecorder:
         self.chunks = 0
 
     def write(self, topic: str, stamp_ns: int, payload: bytes, seq: int = 0) -> None:
+        """Append one message at its log time (ns)."""
         channel = self._channels.get(topic)
         if channel is None:
             channel = self._writer.register_channel(topic=topic, message_encoding=MESSAGE_ENCODING, schema_id=0)
@@ -125,6 +126,7 @@ class McapRecorder:
         return False
 
     def close(self) -> None:
+        """End the last chunk and write the summary and index."""
         if self._file.closed:
             return
         if self._chunk_messages:

@@ -26,6 +26,7 @@ def router_settings(settings: Settings) -> Settings:
 
 
 def main(robot: RobotConfig, settings: Settings) -> int:
+    """Run the router until stopped."""
     with Service("router", robot, router_settings(settings), []) as svc:
         svc.declare_alive()
         svc.log.info("router listening on %s%s%s", ", ".join(svc.settings.zenoh_listen),

@@ -204,11 +204,13 @@ class Service:
         return sub
 
     def publisher(self, key: str, kind: str) -> Outbound:
+        """An :class:`Outbound` for ``key`` (its own seq), undeclared on close."""
         out = Outbound(self, key, kind)
         self._declared.append(out.publisher)
         return out
 
     def queryable(self, key: str, callback) -> Any:
+        """Declare a queryable with ``handler``, undeclared on close."""
         q = self.session.declare_queryable(key, callback)
         self._declared.append(q)
         return q
@@ -249,6 +251,7 @@ class Service:
             self.log.warning("description reply failed: %s", exc)
 
     def stats_message(self) -> dict:
+        """The stats map this instance publishes (counters, latencies, status)."""
         snap = self.stats.snapshot()
         return {"v": schema.VERSION, "seq": self._stats_seq, "stamp": time.time_ns(), "service": self.name,
                 "instance": self.instance, "segments": list(self.segments), "pid": os.getpid(),

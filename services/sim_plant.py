@@ -21,6 +21,7 @@ from .schedule import PeriodicSchedule
 
 
 def main(robot: RobotConfig, settings: Settings) -> int:
+    """Run the simulated PT1 plant in place of the bridge: commands in, measurements out."""
     segments = settings.segment_indices(len(robot.segments))
     ts = settings.sample_time_for(robot)
     plant = robot.plant

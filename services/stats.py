@@ -30,15 +30,18 @@ class Stats:
         self.detail: dict[str, Any] = {}
 
     def count(self, table: str, name: str, n: int = 1) -> None:
+        """Add ``n`` to ``name`` in ``table``."""
         with self._lock:
             d = getattr(self, table)
             d[name] = d.get(name, 0) + n
 
     def latency(self, kind: str, seconds: float) -> None:
+        """Keep one latency sample of ``kind`` (the last 2000)."""
         with self._lock:
             self._latency.setdefault(kind, deque(maxlen=2000)).append(seconds)
 
     def snapshot(self) -> dict:
+        """Copies of every table, the latency percentiles, status and detail."""
         with self._lock:
             lat = {}
             for kind, values in self._latency.items():

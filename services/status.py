@@ -23,6 +23,7 @@ def collect_status(robot: RobotConfig, settings: Settings, wait_s: float | None 
     lock = threading.Lock()
 
     def on_stats(sample):
+        """Keep the last stats message of each instance."""
         try:
             msg = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
             if isinstance(msg, dict):
@@ -34,6 +35,7 @@ def collect_status(robot: RobotConfig, settings: Settings, wait_s: float | None 
     tokens: dict[str, bool] = {}
 
     def on_token(sample):
+        """Note a liveliness token appearing or going."""
         with lock:
             tokens[str(sample.key_expr)] = sample.kind == zenoh.SampleKind.PUT
 
@@ -86,6 +88,7 @@ def _rate(st: dict, table: str) -> str:
 
 
 def format_status(report: dict) -> str:
+    """The report of :func:`collect_status` as the table ``clarke status`` prints."""
     lines = [f"robot {report['robot']}: {len(report['services'])} live service instance(s)"]
     if not report["services"]:
         lines.append("  none (no liveliness tokens answered)")
@@ -113,6 +116,7 @@ def healthy(robot: RobotConfig, settings: Settings, service: str, pid: int = 1, 
     found = threading.Event()
 
     def on_token(sample):
+        """Note a liveliness token appearing or going."""
         parsed = _liveliness(str(sample.key_expr)) if sample.kind == zenoh.SampleKind.PUT else None
         if parsed is not None and parsed[1] == service and parsed[3].startswith(prefix):
             found.set()

@@ -51,6 +51,7 @@ class SegmentMotion:
         self.hold: np.ndarray | None = None
 
     def t(self, stamp_ns: int) -> float:
+        """Seconds of ``stamp_ns`` since this segment's epoch."""
         return (stamp_ns - self.epoch_ns) * 1e-9
 
     def state(self, t: float):
@@ -66,6 +67,7 @@ class SegmentMotion:
         return self.hold, zero, zero, zero
 
     def check_goal(self, goal) -> np.ndarray:
+        """Refuse a goal outside the workspace (eq. (9)); the goal as an array."""
         g = np.asarray(goal, dtype=float)
         phi = float(np.hypot(*g)) / self.segment.reference_distance_m
         if phi > self.fw.phi_max_rad * (1 + 1e-9):
@@ -94,6 +96,7 @@ class SegmentMotion:
 
 
 def main(robot: RobotConfig, settings: Settings) -> int:
+    """Run the trajectory generator (eq. (18), replanning) on its absolute schedule until stopped."""
     segments = settings.segment_indices(len(robot.segments))
     ts = settings.sample_time_for(robot)
     mode = robot.framework.trajectory_mode
@@ -103,6 +106,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
         goals: list = []
 
         def first_measured(s, msg, now):
+            """Hold the first measured position until a goal arrives."""
             motion = motions[s]
             if motion.hold is None and motion.motion is None:
                 motion.hold = np.array(msg["position"])
@@ -110,6 +114,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
         lead_ns, lag_ns = int(settings.goal_max_lead_s * 1e9), int(settings.max_age_s * 1e9)
 
         def check_goal(s: int, msg: dict) -> None:
+            """Refuse a goal outside the workspace (eq. (9)); the goal as an array."""
             msg["goal"] = motions[s].check_goal(msg["position"])
             start, now = msg.get("start_stamp"), time.time_ns()
             if start is not None and not now - lag_ns <= start <= now + lead_ns:

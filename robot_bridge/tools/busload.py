@@ -161,6 +161,7 @@ class BusLoad:
 
     @property
     def total_bits_per_s(self) -> float:
+        """The bus load of every message together [bit/s]."""
         return sum(self.bits_per_s.values())
 
 

@@ -121,6 +121,7 @@ def dbc_for_robot(robot: RobotConfig, fd: bool = False, robot_id: int | None = N
     messages, comments, attributes, values = [], [], [], []
 
     def add(kind, segment, index, length, sender, signals, comment, cycle, is_fd=False):
+        """One message with its signals and comment."""
         dbc_id = frame_id(kind, segment, index, robot_id) | (_EXTENDED_FLAG if extended else 0)
         messages.append(f"BO_ {dbc_id} {message_name(kind, segment, index)}: {length} {sender}")
         messages.extend(signals)
