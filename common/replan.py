@@ -368,14 +368,20 @@ def replan_duration(inp: ReplanInput) -> tuple[ReplanResult, float | None, str]:
     Returns ``(result, T or None, detail)``; ``detail`` is empty on ``OK``. Used by the planner,
     which needs only the (synchronized) durations.
     """
+    result, _, _, T, detail = _solve(inp)
+    return result, T, detail
+
+
+def _solve(inp: ReplanInput):
+    """Validate once and find T: ``(result, problem, t0, T, detail)`` (problem and T None unless OK)."""
     try:
-        problem, _, t_user = _validate(inp)
+        problem, t0, t_user = _validate(inp)
     except ValidationError as exc:
-        return ReplanResult.INVALID, None, str(exc)
+        return ReplanResult.INVALID, None, None, None, str(exc)
     T, why = _plan_duration(problem, inp.layout, t_user, inp.mode)
     if T is None:
-        return ReplanResult.INFEASIBLE, None, why
-    return ReplanResult.OK, T, ""
+        return ReplanResult.INFEASIBLE, None, None, None, why
+    return ReplanResult.OK, problem, t0, T, ""
 
 
 def replan(inp: ReplanInput) -> tuple[ReplanResult, PolyTrajectory | None, str]:
@@ -400,13 +406,9 @@ def replan(inp: ReplanInput) -> tuple[ReplanResult, PolyTrajectory | None, str]:
         state, goal and limits (``INFEASIBLE``, a message containing "no feasible duration"
         or "exceeds the joint limit").
     """
-    try:
-        problem, t0, t_user = _validate(inp)
-    except ValidationError as exc:
-        return ReplanResult.INVALID, None, str(exc)
-    T, why = _plan_duration(problem, inp.layout, t_user, inp.mode)
-    if T is None:
-        return ReplanResult.INFEASIBLE, None, why
+    result, problem, t0, T, detail = _solve(inp)
+    if result is not ReplanResult.OK:
+        return result, None, detail
     c = _coefficients(problem.p0, problem.v0, problem.a0, problem.j0, problem.goal, T)
     return ReplanResult.OK, PolyTrajectory._planned(t0, T, c, problem.goal), ""
 
