@@ -21,8 +21,9 @@ Rule, per segment and command (documented in docs/bridge.md):
    paper's demo commanded joint targets legitimately change at up to about 0.23 m/s while the
    desired path stays within v_max = 0.01 m/s.
 
-Clamping is done in Clarke coordinates and decoded once, so the frames always carry joint
-values that obey the segment's layout (and eq. (3) for symmetric layouts).
+Clamping is done in Clarke coordinates and decoded once, by the segment's
+:class:`robot_bridge.transmission.Transmission`, so the frames always carry joint values that
+obey the segment's layout (and eq. (3) for symmetric layouts).
 """
 
 from __future__ import annotations
@@ -31,15 +32,19 @@ import numpy as np
 
 from common.robot import RobotConfig, SegmentDesign
 
+from .transmission import Transmission
+
 DEFAULT_RATE_LIMIT_FACTOR = 100.0
 
 
 class SegmentLimiter:
     """Limits for one segment; keeps the last target sent to the bus."""
 
-    def __init__(self, segment: SegmentDesign, robot: RobotConfig, rate_limit_factor: float = DEFAULT_RATE_LIMIT_FACTOR):
+    def __init__(self, segment: SegmentDesign, robot: RobotConfig, rate_limit_factor: float = DEFAULT_RATE_LIMIT_FACTOR,
+                 transmission: Transmission | None = None):
         fw = robot.framework
-        self.layout = segment.layout
+        self.transmission = transmission or Transmission.for_segment(segment)
+        self.layout = self.transmission.layout
         self.max_modulus_m = segment.reference_distance_m * fw.phi_max_rad
         self.joint_limit_m = np.asarray(segment.distance_m) * fw.phi_max_rad
         self.rate_limit_m_s = rate_limit_factor * fw.v_max_m_s
@@ -62,10 +67,10 @@ class SegmentLimiter:
         if self.last_clarke is not None and self.last_time_s is not None:
             dt = max(time_s - self.last_time_s, 0.0)
             step = target - self.last_clarke
-            joint_step = np.abs(self.layout.joints_from_clarke(step)).max()
+            joint_step = np.abs(self.transmission.joints(step)).max()
             allowed = self.rate_limit_m_s * dt
             if joint_step > allowed:
                 target = self.last_clarke + step * (allowed / joint_step)
                 hits.add("rate")
         self.last_clarke, self.last_time_s = target, time_s
-        return target, self.layout.joints_from_clarke(target), hits
+        return target, self.transmission.joints(target), hits
