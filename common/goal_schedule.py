@@ -1,0 +1,186 @@
+"""The trajectory service's goal state machine, pure: explicit times in, what to publish out.
+
+Per segment a :class:`SegmentMotion` keeps the current motion (or the position held before the
+first goal / after a motion). :class:`GoalSchedule` keeps the pending goals and, once per tick
+(:meth:`GoalSchedule.tick`), starts those that are due:
+
+- a goal waits for the first tick at or after its ``start_stamp`` and starts there, from that
+  tick's desired state; one starting more than one period after its stamp counts
+  ``goal_started_late``; one lasting longer than its ``duration`` counts ``longer_than_planned``;
+- the replan (:func:`common.replan.replan`) is continuous in position, velocity, acceleration
+  and jerk; ``INFEASIBLE`` keeps the goal waiting and retries every ``retry_s``
+  (``replan_infeasible`` per attempt, ``replan_deferred`` once per waiting goal); ``INVALID``
+  refuses the goal once (``goal_refused_invalid``); no state yet refuses it
+  (``goal_refused_no_state``);
+- the newest goal of a segment replaces a waiting one.
+
+No Zenoh, no clock: the service (``services/trajectory.py``) passes the tick stamps, counts the
+returned events and publishes the returned desired states.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import SchemaError
+from .replan import ReplanInput, ReplanResult, replan
+from .robot import RobotConfig, SegmentDesign
+
+__all__ = ["RETRY_S", "SegmentMotion", "GoalSchedule", "Tick"]
+
+RETRY_S = 0.05
+
+
+class SegmentMotion:
+    """The desired motion of one segment on the service's time axis (seconds since ``epoch_ns``)."""
+
+    def __init__(self, segment: SegmentDesign, robot: RobotConfig, epoch_ns: int):
+        self.segment, self.fw, self.epoch_ns = segment, robot.framework, epoch_ns
+        self.motion = None
+        self.hold: np.ndarray | None = None
+
+    def t(self, stamp_ns: int) -> float:
+        """Seconds of ``stamp_ns`` since this segment's epoch."""
+        return (stamp_ns - self.epoch_ns) * 1e-9
+
+    def state(self, t: float):
+        """(position, velocity, acceleration, jerk) at t, or None before anything is known."""
+        if self.motion is not None:
+            if t >= self.motion.end_time_s:
+                self.hold, self.motion = self.motion.goal.copy(), None
+            else:
+                return self.motion.state_at(t)
+        if self.hold is None:
+            return None
+        zero = np.zeros(2)
+        return self.hold, zero, zero, zero
+
+    def check_goal(self, goal) -> np.ndarray:
+        """Refuse a goal outside the workspace (eq. (9)); the goal as an array."""
+        g = np.asarray(goal, dtype=float)
+        phi = float(np.hypot(*g)) / self.segment.reference_distance_m
+        if phi > self.fw.phi_max_rad * (1 + 1e-9):
+            raise SchemaError("workspace", f"segment {self.segment.index}: goal bends {phi:.3f} rad, "
+                                           f"beyond phi_max = {self.fw.phi_max_rad:.3f} rad")
+        return g
+
+    def start(self, goal: np.ndarray, start_t: float, min_duration_s: float,
+              mode: str) -> tuple[ReplanResult, float | None, str]:
+        """Replan from the state at ``start_t`` to ``goal``: ``(result, duration [s] or None, detail)``.
+
+        On ``OK`` the new motion runs; on ``INFEASIBLE`` (retry later) and ``INVALID`` (reject)
+        the running one continues. Raises SchemaError (``no_state``) before any state is known.
+        """
+        st = self.state(start_t)
+        if st is None:
+            raise SchemaError("no_state", f"segment {self.segment.index}: no measured position yet to start from")
+        p, v, a, j = (np.array(x, dtype=float) for x in st)
+        result, motion, detail = replan(ReplanInput(p, v, a, j, goal, self.segment.layout, self.fw.v_max_m_s,
+                                                    self.fw.a_max_m_s2, start_t, min_duration_s, mode,
+                                                    where=f"segment {self.segment.index}: "))
+        if result is not ReplanResult.OK:
+            return result, None, detail
+        self.motion, self.hold = motion, None
+        return result, motion.duration_s, detail
+
+
+@dataclass
+class Tick:
+    """What one tick produced: the desired state to publish and the events to count, in order."""
+
+    desired: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+    events: list[str] = field(default_factory=list)
+    log: list[tuple[str, str]] = field(default_factory=list)   # (level, message): "info" / "warning"
+
+
+class GoalSchedule:
+    """Pending goals and the motions of the served segments; one :meth:`tick` per sample time.
+
+    Parameters
+    ----------
+    motions : dict[int, SegmentMotion]
+        The served segments' motions (the schedule starts goals on them).
+    period_ns : int
+        The sample time: a goal starting more than one period after its stamp started late.
+    mode : str
+        The replan mode (``framework.trajectory_mode``).
+    retry_s : float
+        Wait after an ``INFEASIBLE`` replan before the next attempt.
+    """
+
+    def __init__(self, motions: dict[int, SegmentMotion], period_ns: int, mode: str, retry_s: float = RETRY_S):
+        self.motions, self.period_ns, self.mode, self.retry_ns = motions, int(period_ns), mode, int(retry_s * 1e9)
+        self.waiting: dict[int, dict] = {}
+        self.retry_at: dict[int, int] = {}
+        self.deferred: set[int] = set()
+
+    def seed(self, segment: int, position) -> None:
+        """Hold a measured position until the first goal (ignored once a state is known)."""
+        motion = self.motions[segment]
+        if motion.hold is None and motion.motion is None:
+            motion.hold = np.array(position)
+
+    def submit(self, segment: int, msg: dict) -> None:
+        """Queue a checked goal (``goal`` array, optional ``start_stamp`` [ns], ``duration`` [s]); the newest wins."""
+        self.waiting[segment] = msg
+
+    def moving(self) -> list[int]:
+        """The segments with a running motion."""
+        return [s for s, m in self.motions.items() if m.motion is not None]
+
+    def tick(self, stamp: int) -> Tick:
+        """Start the due goals at tick ``stamp`` [ns]; the desired state of every segment that has one."""
+        out = Tick()
+        for s, msg in list(self.waiting.items()):
+            self._try_start(s, msg, stamp, out)
+        for s, motion in self.motions.items():
+            st = motion.state(motion.t(stamp))
+            if st is not None:
+                out.desired[s] = (st[0], st[1], st[2])
+        return out
+
+    def _drop(self, s: int) -> None:
+        del self.waiting[s]
+        self.deferred.discard(s)
+
+    def _try_start(self, s: int, msg: dict, stamp: int, out: Tick) -> None:
+        """One waiting goal at one tick: start, keep waiting, or refuse it."""
+        if stamp < self.retry_at.get(s, 0):
+            return
+        # A goal starts at the first tick at or after its start_stamp, from the state of that
+        # tick, never from one further ahead: the stream stays continuous whatever the stamp
+        # says (within one period of the stamp; later counts as started late).
+        if msg.get("start_stamp", stamp) > stamp:
+            return
+        motion = self.motions[s]
+        start_ns = max(msg.get("start_stamp", stamp), stamp)
+        try:
+            result, duration, detail = motion.start(msg["goal"], motion.t(start_ns), msg.get("duration", 0.0),
+                                                    self.mode)
+        except SchemaError as exc:                     # no state to start from (yet)
+            self._drop(s)
+            out.events.append(f"goal_refused_{exc.reason}")
+            out.log.append(("warning", f"segment {s}: goal refused: {exc}"))
+            return
+        if result is ReplanResult.INVALID:             # a bad value: rejected, never retried
+            self._drop(s)
+            out.events.append("goal_refused_invalid")
+            out.log.append(("warning", f"segment {s}: goal refused: {detail}"))
+            return
+        if result is ReplanResult.INFEASIBLE:          # no feasible replan from this state yet
+            out.events.append("replan_infeasible")
+            if s not in self.deferred:
+                self.deferred.add(s)
+                out.events.append("replan_deferred")
+                out.log.append(("info", f"segment {s}: replan deferred: {detail}"))
+            self.retry_at[s] = stamp + self.retry_ns
+            return
+        self._drop(s)
+        if msg.get("start_stamp", stamp) < stamp - self.period_ns:
+            out.events.append("goal_started_late")
+        if "duration" in msg and duration > msg["duration"] * (1 + 1e-6):
+            out.events.append("longer_than_planned")
+        out.events.append("goals_started")
+        out.log.append(("info", f"segment {s}: motion to {np.round(msg['goal'], 6).tolist()} over {duration:.3f} s"))
