@@ -25,6 +25,13 @@ of a segment has reported anew, their values are encoded (eq. (5)) and published
   replayed, and the next command is rate-limited from the measured position.
 
 With ``can_interface = "virtual"`` the simulated actuator bus runs inside this process.
+
+The parts, kept apart as in ros2_control: the :class:`Bridge` is the controller-side
+orchestration (pending commands, the send gate, hold); per segment a
+:class:`~robot_bridge.transmission.Transmission` (Clarke <-> joints) and a
+:class:`~robot_bridge.limits.SegmentLimiter`; one :class:`~robot_bridge.node_monitor.NodeMonitor`
+(heartbeats, silent nodes, bus health); a :class:`FrameEncoder` (joint targets -> frames with
+alive counters); and the hardware interface, :mod:`robot_bridge.bus`.
 """
 
 from __future__ import annotations
@@ -48,49 +55,103 @@ from .can_ids import Frame, Kind, acceptance_filter, parse_id
 from .e2e import ACCEPTED, AliveCounters, E2EChecker
 from .frames import decode, pack_command
 from .limits import SegmentLimiter
+from .node_monitor import STARTUP_GRACE_S, NodeMonitor  # noqa: F401  (STARTUP_GRACE_S: re-exported)
+from .transmission import Transmission
 
 
-STARTUP_GRACE_S = 2.0
 #: Feedback period of the simulated bus embedded in the bridge (virtual interface), in samples,
 #: unless sim_feedback_period_s is set; actuator-sim as its own process reports every sample.
 EMBEDDED_FEEDBACK_SAMPLES = 2
 #: The send gate (Bridge._due_s): emission interval and tolerance, in sample times.
 SEND_INTERVAL, SEND_TOLERANCE = 0.7, 0.5
 
+class FrameEncoder:
+    """Joint targets of a segment -> command frames (CRC, alive counters; saturation counted)."""
+
+    def __init__(self, stats, fd: bool, robot_id: int):
+        self.stats, self.fd, self.robot_id = stats, fd, robot_id
+        self.counters = AliveCounters()
+
+    def frames(self, s: int, joint_targets: np.ndarray):
+        """The frame set for segment ``s``."""
+        frames, saturated = pack_command(s, joint_targets, self.counters, fd=self.fd, robot_id=self.robot_id)
+        if saturated.any():
+            self.stats.count("events", "saturated")
+        return frames
+
+
+class _FeedbackSet:
+    """The joint feedback of one segment, assembled until every joint has reported anew."""
+
+    def __init__(self, n: int):
+        self.joints = np.full(n, np.nan)
+        self.fresh = np.zeros(n, bool)
+        self.first_rx_s = 0.0   # bus time of the set's first frame
+
+    def add(self, index: int, position_m: float, rx_s: float) -> bool:
+        """Record one joint; True when the set is complete."""
+        if not self.fresh.any():
+            self.first_rx_s = rx_s if rx_s > 0 else time.time()  # the set's first frame
+        self.joints[index] = position_m
+        self.fresh[index] = True
+        return bool(self.fresh.all())
+
+    def take(self) -> np.ndarray:
+        """The complete set's joint values; the next set starts."""
+        self.fresh[:] = False
+        return self.joints.copy()
+
+
+class _Segment:
+    """A segment's command-side state in the bridge (under ``Bridge.lock``)."""
+
+    def __init__(self, n: int):
+        self.last_command_s: float | None = None
+        self.holding = False
+        self.pending: dict | None = None
+        self.hold_pending = False
+        self.pending_rx_ns = 0                        # when the pending command was taken in
+        self.recover_from_measured = False
+        self.measured_clarke: np.ndarray | None = None
+        self.feedback = _FeedbackSet(n)
+
 
 class Bridge:
-    """Commands to frame sets (limits, gate, freshness), feedback to measurements, the node watchdog."""
+    """Commands to frame sets (limits, gate, freshness), feedback to measurements; wires the parts."""
     def __init__(self, svc: Service, robot: RobotConfig, settings: Settings, segments: list[int], bus: CanBus):
         self.svc, self.robot, self.settings, self.segments, self.bus = svc, robot, settings, segments, bus
         self.robot_id = settings.robot_id
-        self.fd = settings.can_fd
         self.lock = threading.Lock()
         self.send_lock = threading.Lock()
-        self.counters = AliveCounters()
         self.checker = E2EChecker()
+        self.encoder = FrameEncoder(svc.stats, settings.can_fd, self.robot_id)
         self.sample_time_s = settings.sample_time_for(robot)
-        self.limiter = {s: SegmentLimiter(robot.segments[s], robot, settings.rate_limit_factor)
+        self.transmission = {s: Transmission.for_segment(robot.segments[s]) for s in segments}
+        self.limiter = {s: SegmentLimiter(robot.segments[s], robot, settings.rate_limit_factor, self.transmission[s])
                         for s in segments}
-        self.last_command_s: dict[int, float | None] = {s: None for s in segments}
-        self.holding = {s: False for s in segments}
-        n = {s: robot.segments[s].n for s in segments}
-        self.joints = {s: np.full(n[s], np.nan) for s in segments}
-        self.fresh = {s: np.zeros(n[s], bool) for s in segments}
-        self.heartbeat_s = {(s, j): None for s in segments for j in range(n[s])}
-        self.silent: set[tuple[int, int]] = set()
-        self.measured_clarke: dict[int, np.ndarray | None] = {s: None for s in segments}
-        self.bus_down = False
-        self.recover_from_measured = {s: False for s in segments}
+        self.seg = {s: _Segment(robot.segments[s].n) for s in segments}
+        self.monitor = NodeMonitor([(s, j) for s in segments for j in range(robot.segments[s].n)],
+                                   settings.heartbeat_period_s, svc.stats, svc.log)
         self.out = {s: svc.publisher(keys.segment_key(robot.name, s, "measured"), "measured") for s in segments}
         self.frames_sent = 0
-        self.started_s: float | None = None
-        self.pending: dict[int, dict | None] = {s: None for s in segments}
-        self.hold_pending = {s: False for s in segments}
-        self.pending_rx_ns = {s: 0 for s in segments}    # when the pending command was taken in
-        self.set_rx_s = {s: 0.0 for s in segments}        # bus time of a feedback set's first frame
         self.tat_s = {s: -float("inf") for s in segments}   # see _due_s
         self.command_max_age_ns = int(settings.command_timeout_s * 1e9)
         self.wake = threading.Event()
+
+    @property
+    def heartbeat_s(self) -> dict[tuple[int, int], float | None]:
+        """Last heartbeat per node (monotonic [s]), None before the first (the monitor's)."""
+        return self.monitor.heartbeat_s
+
+    @property
+    def silent(self) -> set[tuple[int, int]]:
+        """The silent nodes (the monitor's)."""
+        return self.monitor.silent
+
+    @property
+    def bus_down(self) -> bool:
+        """Whether the last send failed (the monitor's)."""
+        return self.monitor.bus_down
 
     # ------------------------------------------------------------ commands -> frames
     def _send_frames(self, frames) -> bool:
@@ -100,38 +161,26 @@ class Bridge:
                     self.bus.send(frame)
                     self.frames_sent += 1
         except BusError as exc:
-            if not self.bus_down:
-                self.svc.log.error("bridge: bus error, commands are not reaching the actuators: %s", exc)
-                self.svc.stats.count("events", "bus_down")
-            self.bus_down = True
-            self.svc.stats.count("events", "send_failed")
-            for s in self.segments:
-                self.recover_from_measured[s] = True
+            self.monitor.bus_failed(exc)
+            for seg in self.seg.values():
+                seg.recover_from_measured = True
             return False
-        if self.bus_down:
-            self.svc.log.warning("bridge: bus back")
-            self.svc.stats.count("events", "bus_recovered")
-            self.bus_down = False
+        self.monitor.bus_ok()
         return True
-
-    def _frames(self, s: int, joint_targets: np.ndarray):
-        frames, saturated = pack_command(s, joint_targets, self.counters, fd=self.fd, robot_id=self.robot_id)
-        if saturated.any():
-            self.svc.stats.count("events", "saturated")
-        return frames
 
     def on_command(self, s: int, msg: dict, now_ns: int) -> None:
         """A validated command: it becomes the segment's pending target, sent now if a frame set is due."""
         t = time.monotonic()
+        seg = self.seg[s]
         with self.lock:
-            if self.pending[s] is not None:
+            if seg.pending is not None:
                 self.svc.stats.count("events", "coalesced")
-            self.pending[s] = msg
-            self.pending_rx_ns[s] = now_ns
-            self.last_command_s[s] = t
-            if self.holding[s]:
-                self.holding[s] = False
-                self.hold_pending[s] = False
+            seg.pending = msg
+            seg.pending_rx_ns = now_ns
+            seg.last_command_s = t
+            if seg.holding:
+                seg.holding = False
+                seg.hold_pending = False
                 self.svc.log.info("segment %d: commands resumed", s)
             if not self._send_if_due(s, t):
                 self.svc.stats.count("events", "deferred")
@@ -164,12 +213,13 @@ class Bridge:
 
         Returns False while something is pending but not yet due.
         """
-        msg, hold = self.pending[s], self.hold_pending[s]
+        seg = self.seg[s]
+        msg, hold = seg.pending, seg.hold_pending
         if msg is None and not hold:
             return True
         if t < self._due_s(s):
             return False
-        self.pending[s], self.hold_pending[s] = None, False
+        seg.pending, seg.hold_pending = None, False
         limiter = self.limiter[s]
         key = keys.segment_key(self.robot.name, s, "command")
         if msg is not None:
@@ -188,20 +238,20 @@ class Bridge:
             target = limiter.last_clarke
             if target is None:
                 return True
-        if limiter.last_clarke is None or self.recover_from_measured[s]:
-            measured = self.measured_clarke[s]
+        if limiter.last_clarke is None or seg.recover_from_measured:
+            measured = seg.measured_clarke
             if measured is None:
                 self.svc.decline(key, SchemaError("no_feedback", f"segment {s}: no feedback yet to limit from"))
                 return True
             # From the measured position, allowing one sample's worth of motion.
             limiter.reset(measured, t - self.sample_time_s)
-            self.recover_from_measured[s] = False
+            seg.recover_from_measured = False
         _, joint_targets, hits = limiter.apply(target, t)
         for hit in hits:
             self.svc.stats.count("events", f"clamped_{hit}")
         # Sent under the lock: frames leave in the order their counters were drawn, and a
         # hold frame computed before this command can never follow it onto the bus.
-        sent = self._send_frames(self._frames(s, joint_targets))
+        sent = self._send_frames(self.encoder.frames(s, joint_targets))
         # Timed when the send returned, later than the frames really left: conservative for
         # both the frame rate (see _due_s) and the rate allowance, which runs from here to the
         # decision time of the next set (earlier than those frames leave).
@@ -212,7 +262,7 @@ class Bridge:
             if msg is not None:
                 done = time.time_ns()
                 self.svc.stats.latency("command_to_frame", (done - msg["stamp"]) * 1e-9)
-                self.svc.stats.latency("command_in_bridge", (done - self.pending_rx_ns[s]) * 1e-9)
+                self.svc.stats.latency("command_in_bridge", (done - seg.pending_rx_ns) * 1e-9)
         return True
 
     def send_due(self) -> float:
@@ -244,45 +294,32 @@ class Bridge:
                 self.wake.clear()
 
     def watchdog(self) -> None:
-        """Hold silent segments, detect silent nodes; runs every sample."""
+        """Hold segments without commands, let the monitor detect silent nodes; runs every sample."""
         t = time.monotonic()
-        if self.started_s is None:
-            self.started_s = t  # the start-up grace counts from the first tick, when the bus is up
+        self.monitor.start(t)  # the start-up grace counts from the first tick, when the bus is up
         with self.lock:
-            for s in self.segments:
-                last = self.last_command_s[s]
+            for s, seg in self.seg.items():
+                last = seg.last_command_s
                 if last is None or t - last <= self.settings.command_timeout_s:
                     continue
-                if not self.holding[s]:
-                    self.holding[s] = True
-                    self.pending[s] = None
+                if not seg.holding:
+                    seg.holding = True
+                    seg.pending = None
                     self.svc.stats.count("events", "hold")
                     self.svc.log.warning("segment %d: no command for %.0f ms: holding the last safe target",
                                          s, self.settings.command_timeout_s * 1e3)
                 if self.limiter[s].last_clarke is not None:
-                    self.hold_pending[s] = True
-            limit = 1.5 * self.settings.heartbeat_period_s
-            for node, seen in self.heartbeat_s.items():
-                silent = seen is None or t - seen > limit
-                # A node never heard from gets a start-up grace of STARTUP_GRACE_S.
-                if silent and node not in self.silent and (seen is not None or t - self.started_s > STARTUP_GRACE_S):
-                    self.silent.add(node)
-                    self.svc.stats.count("events", "node_silent")
-                    self.svc.log.error("node S%dJ%d silent: no heartbeat for %.0f ms", node[0], node[1], limit * 1e3)
-                elif not silent and node in self.silent:
-                    self.silent.discard(node)
-                    self.svc.log.warning("node S%dJ%d back", *node)
+                    seg.hold_pending = True
+            self.monitor.tick(t)
             status = []
-            holding = [s for s in self.segments if self.holding[s]]
+            holding = [s for s in self.segments if self.seg[s].holding]
             if holding:
                 status.append(f"holding:{keys.compact_segments(holding)}")
-            if self.silent:
-                status.append("silent:" + "_".join(f"S{s}J{j}" for s, j in sorted(self.silent)))
-            if self.bus_down:
-                status.append("bus_down")
+            status += self.monitor.status()
+            silent_nodes = self.monitor.silent_names()
         self.svc.stats.status = " ".join(status) or "ok"
         self.svc.stats.detail.update(frames_sent=self.frames_sent, e2e=dict(self.checker.counts),
-                                     holding=holding, silent_nodes=[f"S{s}J{j}" for s, j in sorted(self.silent)])
+                                     holding=holding, silent_nodes=silent_nodes)
 
     # ------------------------------------------------------------ frames -> measured
     def on_frame(self, frame: Frame, rx_s: float) -> None:
@@ -309,22 +346,18 @@ class Bridge:
         publish = None
         with self.lock:
             if kind == Kind.HEARTBEAT:
-                if (s, index) in self.heartbeat_s:
-                    self.heartbeat_s[s, index] = now
+                self.monitor.heard((s, index), now)
                 return
-            if index >= self.joints[s].shape[0]:
+            seg = self.seg[s]
+            feedback = seg.feedback
+            if index >= feedback.joints.shape[0]:
                 self.svc.stats.count("events", "foreign_frame")
                 return
-            if not self.fresh[s].any():
-                self.set_rx_s[s] = rx_s if rx_s > 0 else time.time()  # the set's first frame
-            self.joints[s][index] = decoded.position_m
-            self.fresh[s][index] = True
-            if self.fresh[s].all() and not any(node[0] == s for node in self.silent):
-                self.fresh[s][:] = False
-                joints = self.joints[s].copy()
-                clarke = self.robot.segments[s].layout.clarke_from_joints(joints)
-                self.measured_clarke[s] = clarke
-                publish = (clarke, joints, self.set_rx_s[s])
+            if feedback.add(index, decoded.position_m, rx_s) and not self.monitor.segment_silent(s):
+                joints = feedback.take()
+                clarke = self.transmission[s].clarke(joints)
+                seg.measured_clarke = clarke
+                publish = (clarke, joints, feedback.first_rx_s)
         if publish is not None:
             # Stamped with the bus time of the set's first feedback frame: the time the value
             # refers to, however long it then waited here (that wait shows as its age downstream).
