@@ -37,69 +37,87 @@ from .runtime import Service
 ZERO = np.zeros((1, 2))
 
 
+class _Loop:
+    """The per-segment state of the controller service and its two activities: step and watchdog."""
+
+    def __init__(self, svc: Service, robot: RobotConfig, settings: Settings, segments: list[int], ts: float):
+        fw = robot.framework
+        self.svc, self.settings, self.segments = svc, settings, segments
+        self.ctl = {s: ClarkeController(fw.k_p, robot.plant.time_constant_s, ts, k_d=fw.k_d_s) for s in segments}
+        self.out = {s: svc.publisher(keys.segment_key(robot.name, s, "command"), "command") for s in segments}
+        self.timed_out = {s: True for s in segments}
+        self.stale_desired = {s: False for s in segments}
+        self.lock = threading.Lock()
+        self.desired = svc.subscribe_segments("desired", segments, poll=True, latest_only=True)
+        self.measured = None
+
+    def on_measured(self, s, msg, now):
+        """One control step per accepted measurement: the command from the latest desired state."""
+        svc, desired = self.svc, self.desired
+        with self.lock:
+            desired.poll()
+            d = desired[s].latest
+            if d is None:
+                svc.stats.count("events", "no_desired_yet")
+                return
+            if self.timed_out[s]:
+                self.timed_out[s] = False
+                self.ctl[s].reset()
+                svc.log.info("segment %d: measurements %s: commanding", s,
+                             "resumed" if svc.stats.events.get("measured_timeout") else "arrived")
+            pos = np.array([d["position"]])
+            measured_pos = np.array([msg["position"]])
+            self.stale_desired[s] = desired[s].stamp_age_s(now) > self.settings.desired_timeout_s
+            if self.stale_desired[s]:
+                svc.stats.count("events", "desired_stale_hold")
+                u = self.ctl[s].step(pos, ZERO, ZERO, measured_pos)
+            else:
+                u = self.ctl[s].step(pos, np.array([d["velocity"]]), np.array([d["acceleration"]]), measured_pos)
+            self.out[s].put(position=u[0])
+        svc.stats.latency("measured_to_command", (time.time_ns() - msg["stamp"]) * 1e-9)
+
+    def watch(self, now: int) -> tuple[list[int], list[int]]:
+        """One watchdog pass at ``now`` [ns]: ``(timed-out segments, segments holding a stale desired)``."""
+        settings, desired = self.settings, self.desired
+        with self.lock:
+            desired.poll()  # also while no measurement arrives: every sample is counted
+            for s in self.segments:
+                if not self.timed_out[s] and self.measured[s].age_s(now) > settings.measured_timeout_s:
+                    self.timed_out[s] = True
+                    self.svc.stats.count("events", "measured_timeout")
+                    self.svc.log.warning("segment %d: no fresh measurement for %.0f ms: commands stopped",
+                                         s, settings.measured_timeout_s * 1e3)
+                if not self.timed_out[s] and not self.stale_desired[s] and desired[s].latest is not None \
+                        and desired[s].stamp_age_s(now) > settings.desired_timeout_s:
+                    self.stale_desired[s] = True  # also between measurements
+            stale = [s for s in self.segments if self.timed_out[s]]
+            holding = [s for s in self.segments if self.stale_desired[s] and not self.timed_out[s]]
+        return stale, holding
+
+
+def _status(stale: list[int], holding: list[int]) -> str:
+    """The service status: ``ok``, or the timed-out and holding segments."""
+    status = []
+    if stale:
+        status.append(f"measured_timeout:{keys.compact_segments(stale)}")
+    if holding:
+        status.append(f"holding:stale_desired:{keys.compact_segments(holding)}")
+    return " ".join(status) or "ok"
+
+
 def main(robot: RobotConfig, settings: Settings) -> int:
     """Run the controller (Sec. V) for the segments of ``settings`` until stopped."""
     segments = settings.segment_indices(len(robot.segments))
-    fw = robot.framework
     ts = settings.sample_time_for(robot)
     with Service("controller", robot, settings, segments) as svc:
-        ctl = {s: ClarkeController(fw.k_p, robot.plant.time_constant_s, ts, k_d=fw.k_d_s) for s in segments}
-        out = {s: svc.publisher(keys.segment_key(robot.name, s, "command"), "command") for s in segments}
-        timed_out = {s: True for s in segments}
-        stale_desired = {s: False for s in segments}
-        lock = threading.Lock()
-        desired = svc.subscribe_segments("desired", segments, poll=True, latest_only=True)
-
-        def on_measured(s, msg, now):
-            """One control step per accepted measurement: the command from the latest desired state."""
-            with lock:
-                desired.poll()
-                d = desired[s].latest
-                if d is None:
-                    svc.stats.count("events", "no_desired_yet")
-                    return
-                if timed_out[s]:
-                    timed_out[s] = False
-                    ctl[s].reset()
-                    svc.log.info("segment %d: measurements %s: commanding", s,
-                                 "resumed" if svc.stats.events.get("measured_timeout") else "arrived")
-                pos = np.array([d["position"]])
-                measured_pos = np.array([msg["position"]])
-                stale_desired[s] = desired[s].stamp_age_s(now) > settings.desired_timeout_s
-                if stale_desired[s]:
-                    svc.stats.count("events", "desired_stale_hold")
-                    u = ctl[s].step(pos, ZERO, ZERO, measured_pos)
-                else:
-                    u = ctl[s].step(pos, np.array([d["velocity"]]), np.array([d["acceleration"]]), measured_pos)
-                out[s].put(position=u[0])
-            svc.stats.latency("measured_to_command", (time.time_ns() - msg["stamp"]) * 1e-9)
-
+        loop = _Loop(svc, robot, settings, segments, ts)
         # At most one step per fifth of a sample and segment: a flood of measurements on one segment
         # costs a queue append per message, not a validation and a control step.
-        measured = svc.subscribe_segments("measured", segments, on_message=on_measured, latest_only=True,
-                                          joints=lambda s: robot.segments[s].n, min_interval_s=ts / 5,
-                                          max_age_s=settings.measured_max_age_samples * ts)
+        loop.measured = svc.subscribe_segments("measured", segments, on_message=loop.on_measured, latest_only=True,
+                                               joints=lambda s: robot.segments[s].n, min_interval_s=ts / 5,
+                                               max_age_s=settings.measured_max_age_samples * ts)
         svc.declare_alive()
         poll = min(settings.measured_timeout_s / 4, 0.05)
         while not svc.stop.wait(poll):  # the watchdog
-            now = time.time_ns()
-            with lock:
-                desired.poll()  # also while no measurement arrives: every sample is counted
-                for s in segments:
-                    if not timed_out[s] and measured[s].age_s(now) > settings.measured_timeout_s:
-                        timed_out[s] = True
-                        svc.stats.count("events", "measured_timeout")
-                        svc.log.warning("segment %d: no fresh measurement for %.0f ms: commands stopped",
-                                        s, settings.measured_timeout_s * 1e3)
-                    if not timed_out[s] and not stale_desired[s] and desired[s].latest is not None \
-                            and desired[s].stamp_age_s(now) > settings.desired_timeout_s:
-                        stale_desired[s] = True  # also between measurements
-                stale = [s for s in segments if timed_out[s]]
-                holding = [s for s in segments if stale_desired[s] and not timed_out[s]]
-            status = []
-            if stale:
-                status.append(f"measured_timeout:{keys.compact_segments(stale)}")
-            if holding:
-                status.append(f"holding:stale_desired:{keys.compact_segments(holding)}")
-            svc.stats.status = " ".join(status) or "ok"
+            svc.stats.status = _status(*loop.watch(time.time_ns()))
     return 0
