@@ -17,7 +17,7 @@ from services.runtime import Service
 
 from .actuator_sim import SimulatedActuators
 from .bridge import serve_faults
-from .bus import CanBus
+from .bus import open_bus
 from .can_ids import Kind, acceptance_filter
 
 
@@ -28,8 +28,8 @@ def main(robot: RobotConfig, settings: Settings) -> int:
                           "use can_interface=socketcan, or run the bridge, which embeds the simulated bus")
     segments = settings.segment_indices(len(robot.segments))
     with Service("actuator-sim", robot, settings, segments) as svc, \
-            CanBus(settings.can_interface, settings.can_channel, fd=settings.can_fd,
-                   filters=acceptance_filter((Kind.COMMAND,), settings.robot_id)) as bus:
+            open_bus(settings.can_interface, settings.can_channel, fd=settings.can_fd,
+                     filters=acceptance_filter((Kind.COMMAND,), settings.robot_id)) as bus:
         sim = SimulatedActuators(robot, settings, bus, segments)
         serve_faults(svc, robot, sim)
         svc.declare_alive()

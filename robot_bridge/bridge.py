@@ -50,7 +50,7 @@ from common.robot import RobotConfig
 from services.runtime import Service
 
 from .actuator_sim import SimulatedActuators
-from .bus import BusError, CanBus
+from .bus import BusError, CanBus, open_bus
 from .can_ids import Frame, Kind, acceptance_filter, parse_id
 from .e2e import ACCEPTED, AliveCounters, E2EChecker
 from .frames import decode, pack_command
@@ -390,16 +390,16 @@ def main(robot: RobotConfig, settings: Settings) -> int:
     segments = settings.segment_indices(len(robot.segments))
     with Service("bridge", robot, settings, segments) as svc:
         robot_id = settings.robot_id
-        bus = CanBus(settings.can_interface, settings.can_channel, fd=settings.can_fd,
-                     filters=acceptance_filter((Kind.FEEDBACK, Kind.HEARTBEAT), robot_id))
+        bus = open_bus(settings.can_interface, settings.can_channel, fd=settings.can_fd,
+                       filters=acceptance_filter((Kind.FEEDBACK, Kind.HEARTBEAT), robot_id))
         threads = []
         sim_bus = None
         try:
             if settings.bus_log:
                 bus.log_to(settings.bus_log)
             if settings.can_interface == "virtual":
-                sim_bus = CanBus("virtual", settings.can_channel, fd=settings.can_fd,
-                                 filters=acceptance_filter((Kind.COMMAND,), robot_id))
+                sim_bus = open_bus("virtual", settings.can_channel, fd=settings.can_fd,
+                                   filters=acceptance_filter((Kind.COMMAND,), robot_id))
                 # Embedded, the simulated nodes share this process's interpreter with the bridge:
                 # at feedback every sample its receive fell seconds behind on 2 cores (measured),
                 # so by default they report every EMBEDDED_FEEDBACK_SAMPLES samples.

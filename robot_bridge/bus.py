@@ -1,17 +1,27 @@
-"""The hardware seam: one small class over python-can, chosen by name from configuration.
+"""The hardware seam: a small abstract bus and its python-can back-ends, chosen by name.
 
-This is the only module of the project that imports python-can. Interfaces:
+Shaped like ros2_control's *hardware interface*: the :class:`~robot_bridge.bridge.Bridge`
+speaks joint targets and joint feedback; the frame protocol of docs/can-protocol.md (frames,
+E2E, this bus) is one implementation of the hardware side. A second protocol, CANopen CiA 402
+(a coming issue), plugs in behind the same seam: its own frames/PDO mapping over a
+:class:`CanBus` back-end, the Bridge, limiter and transmission unchanged.
 
-``socketcan``
+:class:`CanBus` is the abstract endpoint (``send``/``recv``/``close``/``log_to``, like
+python-can's ``BusABC``). Back-ends, chosen by :func:`open_bus` from configuration:
+
+``socketcan`` (:class:`SocketCanBus`)
     Linux SocketCAN (``vcan0``, ``can0``); CAN FD when ``fd`` is set (the interface must be
     configured for it: ``ip link set can0 type can bitrate 1000000 dbitrate 5000000 fd on``).
-``virtual``
-    python-can's in-process bus: every :class:`CanBus` on the same channel name in one process
-    sees the others' frames. The embedded default where the kernel has no SocketCAN: the bridge
-    then runs the simulated actuator bus inside its own process.
+``virtual`` (:class:`VirtualCanBus`)
+    python-can's in-process bus: every bus on the same channel name in one process sees the
+    others' frames. The embedded default where the kernel has no SocketCAN: the bridge then
+    runs the simulated actuator bus inside its own process.
 
-Frames cross this seam as :class:`robot_bridge.can_ids.Frame` (plain data); errors of the
-bus surface as :class:`BusError` with the reason, never as python-can exceptions.
+``CanBus(interface, channel, ...)`` is kept as a call: it is :func:`open_bus`.
+
+This is the only module of the project that imports python-can. Frames cross this seam as
+:class:`robot_bridge.can_ids.Frame` (plain data); errors of the bus surface as
+:class:`BusError` with the reason, never as python-can exceptions.
 """
 
 from __future__ import annotations
@@ -19,6 +29,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from abc import ABCMeta, abstractmethod
 
 import can
 
@@ -34,23 +45,58 @@ class BusError(ClarkeError):
     """The bus refused a frame or failed (interface down, buffer full, closed)."""
 
 
-class CanBus:
+class _BusMeta(ABCMeta):
+    def __call__(cls, *args, **kwargs):
+        if cls is CanBus:  # CanBus("virtual", channel, ...) as before: the factory
+            return open_bus(*args, **kwargs)
+        return super().__call__(*args, **kwargs)
+
+
+class CanBus(metaclass=_BusMeta):
     """A CAN bus endpoint: send and receive :class:`Frame`, optionally mirror traffic to a log."""
 
-    def __init__(self, interface: str, channel: str, fd: bool = False, receive_own_messages: bool = False,
+    interface: str = ""
+    channel: str
+    fd: bool
+
+    @abstractmethod
+    def send(self, frame: Frame, timeout: float | None = 0.01) -> None:
+        """Put one frame on the bus (BusError when it cannot)."""
+
+    @abstractmethod
+    def recv(self, timeout: float) -> tuple[Frame, float] | None:
+        """The next frame and its receive time [s], or None after ``timeout`` seconds."""
+
+    @abstractmethod
+    def log_to(self, path: str) -> None:
+        """Mirror every frame sent and received to a candump-format log."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Shut the bus down."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class _PythonCanBus(CanBus):
+    """A back-end over one python-can interface (``interface`` names it)."""
+
+    def __init__(self, channel: str, fd: bool = False, receive_own_messages: bool = False,
                  filters: list[tuple[int, int, bool]] | None = None):
         """``filters``: ``(can_id, can_mask, extended)`` acceptance filters; on SocketCAN the
         kernel applies them, so frames of no interest (a flood of foreign ids) never reach Python."""
-        if interface not in INTERFACES:
-            raise ClarkeError(f"bus interface must be one of {INTERFACES}, got {interface!r}")
-        self.interface, self.channel, self.fd = interface, channel, fd
+        self.channel, self.fd = channel, fd
         can_filters = None if filters is None else [
             {"can_id": cid, "can_mask": mask, "extended": ext} for cid, mask, ext in filters]
         try:
-            self._bus = can.Bus(interface=interface, channel=channel, fd=fd,
+            self._bus = can.Bus(interface=self.interface, channel=channel, fd=fd,
                                 receive_own_messages=receive_own_messages, can_filters=can_filters)
         except (can.CanError, OSError, ValueError) as exc:
-            raise BusError(f"cannot open {interface} bus {channel!r}: {exc}") from None
+            raise BusError(f"cannot open {self.interface} bus {channel!r}: {exc}") from None
         self._log_writer = None
         self._log_lock = threading.Lock()  # senders and the receiver share the log
 
@@ -96,9 +142,23 @@ class CanBus:
                 self._log_writer = None
         self._bus.shutdown()
 
-    def __enter__(self):
-        return self
 
-    def __exit__(self, *exc):
-        self.close()
+class VirtualCanBus(_PythonCanBus):
+    """python-can's in-process ``virtual`` bus (shared by channel name within one process)."""
+    interface = "virtual"
 
+
+class SocketCanBus(_PythonCanBus):
+    """Linux SocketCAN through python-can's ``socketcan`` interface (kernel acceptance filters)."""
+    interface = "socketcan"
+
+
+_BACKENDS: dict[str, type[_PythonCanBus]] = {"socketcan": SocketCanBus, "virtual": VirtualCanBus}
+
+
+def open_bus(interface: str, channel: str, fd: bool = False, receive_own_messages: bool = False,
+             filters: list[tuple[int, int, bool]] | None = None) -> CanBus:
+    """Open the back-end named ``interface`` (one of :data:`INTERFACES`) on ``channel``."""
+    if interface not in INTERFACES:
+        raise ClarkeError(f"bus interface must be one of {INTERFACES}, got {interface!r}")
+    return _BACKENDS[interface](channel, fd=fd, receive_own_messages=receive_own_messages, filters=filters)
