@@ -40,9 +40,8 @@ works) and runs until SIGTERM or SIGINT. In-process: :class:`DelayProxy` runs th
 loop in a daemon thread. One asyncio loop serves every connection; a direction is a queue
 and at most one timer, never a thread.
 
-Measured (:func:`offline.bench_proxy.measure_overhead`, the proxy as its own process at delay
-0; loopback, 2
-vCPUs shared with other engineers' runs (load average 1-3), Linux 6.18, CPython 3.11; the
+Measured (:func:`offline.bench_proxy.measure_overhead`, the proxy as its own process at
+delay 0; loopback, 2 vCPUs shared with other engineers' runs (load average 1-3), Linux 6.18, CPython 3.11; the
 ranges are over 8 runs):
 
 * 64-byte round trips (1000 after 20 warm-up): direct p50 18-32 us, through the proxy p50
