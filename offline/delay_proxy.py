@@ -41,8 +41,8 @@ loop in a daemon thread. One asyncio loop serves every connection; a direction i
 and at most one timer, never a thread.
 
 Measured (:func:`offline.bench_proxy.measure_overhead`, the proxy as its own process at
-delay 0; loopback, 2 vCPUs shared with other engineers' runs (load average 1-3), Linux 6.18, CPython 3.11; the
-ranges are over 8 runs):
+delay 0; loopback, 2 vCPUs shared with other engineers' runs (load average 1-3), Linux 6.18,
+CPython 3.11; the ranges are over 8 runs):
 
 * 64-byte round trips (1000 after 20 warm-up): direct p50 18-32 us, through the proxy p50
   143-181 us, so the proxy adds about 125-160 us per round trip (two passes) at the median.
