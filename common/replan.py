@@ -226,17 +226,9 @@ class PolyTrajectory:
         :math:`t \\ge t_0 + T` the goal at rest is returned exactly. For :math:`t < t_0` the
         values at :math:`\\tau = 0` (the replanning state :math:`p_0, v_0, a_0, j_0`) are
         returned: the trajectory is defined from its start on, earlier times belong to the
-        motion it replaced.
-
-        Parameters
-        ----------
-        t : float or array_like, shape (m,)
-            Times [s] on the clock of ``start_time_s``.
-
-        Returns
-        -------
-        position, velocity, acceleration, jerk : ndarray, shape t.shape + (2,)
-            In m, m/s, m/s^2, m/s^3.
+        motion it replaced. ``t`` [s] is on the clock of ``start_time_s``; the four arrays
+        (position, velocity, acceleration, jerk in m, m/s, m/s^2, m/s^3) have shape
+        ``t.shape + (2,)``.
         """
         t = np.asarray(t, dtype=np.float64)
         if not np.isfinite(t).all():

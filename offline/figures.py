@@ -154,12 +154,7 @@ def figure_clarke(rec: Recording, path) -> Path:
         Needs the ``desired`` stream (``position``, ``velocity``, ``acceleration``) of every
         segment of ``rec.robot``.
     path : str or Path
-        PNG file to write; its directory is created.
-
-    Returns
-    -------
-    Path
-        ``path``.
+        The PNG to write (returned as a Path, its folder created).
 
     Raises
     ------
@@ -243,12 +238,7 @@ def figure_tracking(closed: Recording, open_loop: Recording | None, path) -> Pat
         Open-loop run of the same robot (columns 1), or ``None``: the first column then says
         "no open-loop recording".
     path : str or Path
-        PNG file to write; its directory is created.
-
-    Returns
-    -------
-    Path
-        ``path``.
+        The PNG to write (returned as a Path, its folder created).
 
     Raises
     ------

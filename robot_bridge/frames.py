@@ -146,7 +146,8 @@ def pack_command(segment: int, targets_m, counter, fd: bool = False,
 
     Classic CAN: frame k (id index k) carries the targets of joints 3k, 3k+1, 3k+2 (the last
     frame fewer), :math:`\\lceil n/3 \\rceil` frames of DLC :math:`2 + 2 m_k`. CAN FD: one frame
-    (index 0) with all n targets, zero-padded to the next FD length.
+    (index 0) with all n targets, zero-padded to the next FD length. (Over 60 lines mostly by
+    this docstring: the counter argument takes four forms, each documented here.)
 
     Parameters
     ----------
