@@ -15,6 +15,8 @@ eq. (3)                :func:`displacement_residual`
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .errors import ValidationError
@@ -22,7 +24,7 @@ from .layout import JointLayout, symmetric_angles
 from .validate import finite_array, joint_count, positive, real_array
 
 __all__ = [
-    "clarke_from_joints", "joints_from_clarke", "modulus_from_joints", "arc_from_clarke",
+    "clarke_from_joints", "joints_from_clarke", "modulus_from_joints", "arc_from_clarke", "workspace_excess",
     "clarke_from_arc", "virtual_displacement", "displacement_residual", "symmetric_angles",
 ]
 
@@ -120,6 +122,16 @@ def virtual_displacement(rho_bar) -> np.ndarray:
     """
     arr = finite_array("rho_bar", rho_bar, last_dim=2)
     return np.hypot(arr[..., 0], arr[..., 1])
+
+
+def workspace_excess(rho_bar, distance_m: float, phi_max_rad: float) -> float | None:
+    """The bending angle :math:`\\varphi = |\\bar\\rho| / d` (eq. (9)) when it exceeds ``phi_max_rad``, else None.
+
+    The one workspace check (goals, replanning, simulated start positions): outside means
+    beyond ``phi_max_rad`` by more than a relative 1e-9 (rounding of a goal on the edge).
+    """
+    phi = math.hypot(float(rho_bar[0]), float(rho_bar[1])) / distance_m
+    return phi if phi > phi_max_rad * (1 + 1e-9) else None
 
 
 def arc_from_clarke(rho_bar, distance_m: float, length_m: float):

@@ -349,11 +349,13 @@ def check_settings_for_robot(s: Settings, robot, label=None) -> None:
         if len(start) != 2 * count:
             raise ConfigError(f"{label('sim_start_clarke_m')} must hold re, im for each of the {count} segments "
                               f"({2 * count} numbers), got {len(start)}")
+        from .clarke import workspace_excess
+
         phi_max = robot.framework.phi_max_rad
         for seg in robot.segments:
             radius_m = math.hypot(start[2 * seg.index], start[2 * seg.index + 1])
             limit_m = seg.reference_distance_m * phi_max
-            if radius_m > limit_m * (1 + 1e-9):
+            if workspace_excess(start[2 * seg.index:2 * seg.index + 2], seg.reference_distance_m, phi_max) is not None:
                 raise ConfigError(f"{label('sim_start_clarke_m')}: segment {seg.index} starts at |rho_bar| = "
                                   f"{radius_m * 1e3:.6g} mm, outside the workspace |rho_bar| <= d * phi_max_rad = "
                                   f"{limit_m * 1e3:.6g} mm")

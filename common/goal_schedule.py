@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .clarke import workspace_excess
 from .errors import SchemaError
 from .replan import ReplanInput, ReplanResult, replan
 from .robot import RobotConfig, SegmentDesign
@@ -60,8 +61,8 @@ class SegmentMotion:
     def check_goal(self, goal) -> np.ndarray:
         """Refuse a goal outside the workspace (eq. (9)); the goal as an array."""
         g = np.asarray(goal, dtype=float)
-        phi = float(np.hypot(*g)) / self.segment.reference_distance_m
-        if phi > self.fw.phi_max_rad * (1 + 1e-9):
+        phi = workspace_excess(g, self.segment.reference_distance_m, self.fw.phi_max_rad)
+        if phi is not None:
             raise SchemaError("workspace", f"segment {self.segment.index}: goal bends {phi:.3f} rad, "
                                            f"beyond phi_max = {self.fw.phi_max_rad:.3f} rad")
         return g

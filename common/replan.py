@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.polynomial import polynomial as _poly
 
+from .clarke import workspace_excess
 from .errors import ValidationError
 from .layout import JointLayout
 from .replan_basis import S as _S, coefficients as _coefficients, hermite_part as _hermite_part
@@ -348,8 +349,8 @@ def _validate(inp: ReplanInput):
         raise ValidationError(f"{where}mode must be one of {MODES}, got {inp.mode!r}")
     if inp.phi_max_rad is not None:
         phi_max = positive("phi_max_rad", inp.phi_max_rad, where)
-        phi = float(np.hypot(*problem.goal)) / inp.layout.reference_distance_m
-        if phi > phi_max * (1 + 1e-9):
+        phi = workspace_excess(problem.goal, inp.layout.reference_distance_m, phi_max)
+        if phi is not None:
             raise ValidationError(f"{where}goal bends {phi:.3f} rad, beyond phi_max = {phi_max:.3f} rad")
     return problem, float(t0), t_user
 
