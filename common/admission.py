@@ -43,6 +43,7 @@ class Verdict:
 
     @property
     def admitted(self) -> bool:
+        """Whether the message passed every rule."""
         return self.reason is None
 
 

@@ -210,6 +210,7 @@ class PolyTrajectory:
 
     @property
     def end_time_s(self) -> float:
+        """When the motion ends at rest on the goal [s]."""
         return self.start_time_s + self.duration_s
 
     def state_at(self, t: float):

@@ -54,6 +54,7 @@ class SegmentDesign:
 
     @property
     def reference_distance_m(self) -> float:
+        """The segment's reference distance d of eq. (9) [m]."""
         return self.layout.reference_distance_m
 
     def to_dict(self) -> dict:
@@ -82,6 +83,7 @@ class RobotConfig:
 
     @property
     def layouts(self) -> list[JointLayout]:
+        """Every segment's joint layout, base first."""
         return [s.layout for s in self.segments]
 
     def to_dict(self) -> dict:

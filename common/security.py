@@ -116,6 +116,7 @@ def acl(robot: str, router_names: tuple[str, ...] | list[str]) -> dict:
         policies.append({"id": "routers", "rules": ["routers"], "subjects": ["routers"]})
 
     def rule(role, what, messages, exprs):
+        """Add one ingress rule for ``role`` and return its id."""
         rules.append({"id": f"{role}-{what}", "messages": list(messages), "flows": ["ingress"], "permission": "allow",
                       "key_exprs": [f"{root}/{e}" for e in exprs]})
         return f"{role}-{what}"
@@ -268,6 +269,7 @@ def session_security(settings, role: str, robot: str) -> dict:
 def roles_markdown() -> str:
     """The role table as Markdown: docs/security.md holds exactly this (a test keeps them equal)."""
     def cell(items):
+        """Key expressions as a table cell."""
         return ", ".join(f"`{i}`" for i in items) or "-"
 
     lines = ["| role (user) | puts | subscribes | serves | asks | own stats and token | what it is |",

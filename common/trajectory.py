@@ -228,6 +228,7 @@ class Trajectory:
 
     @property
     def end_time_s(self) -> float:
+        """When the motion ends at rest on the goal [s]."""
         return self.start_time_s + self.duration_s
 
     def evaluate(self, t):

@@ -125,6 +125,7 @@ class DelayProxy:
         failure: list[BaseException] = []
 
         def run() -> None:
+            """The loop thread: serve until stopped, then close everything."""
             loop = asyncio.new_event_loop()
             self._loop = loop
             try:
@@ -151,6 +152,7 @@ class DelayProxy:
 
     def _call(self, cmd: dict) -> dict:
         async def run():
+            """One control command, run on the proxy's loop."""
             return self._core.command(cmd)
         return asyncio.run_coroutine_threadsafe(run(), self._loop).result(timeout=10)
 

@@ -94,6 +94,7 @@ class Stream:
 
     @property
     def time_s(self) -> np.ndarray:
+        """The stamps in seconds."""
         return self.stamp_ns * 1e-9
 
     def __getitem__(self, name: str) -> np.ndarray:
@@ -291,6 +292,7 @@ class Recording:
     problem: str = ""
 
     def stream(self, segment: int, kind: str) -> Stream:
+        """The stream of ``kind`` of ``segment`` (ClarkeError when the recording has none)."""
         try:
             return self.streams[segment, kind]
         except KeyError:
@@ -396,6 +398,9 @@ def recover_recording(src: str | Path, dst: str | Path) -> Recovery:
     ClarkeError
         ``src`` is missing, empty, not MCAP, the same file as ``dst``, or its intact part has no
         valid ``clarke.robot`` metadata record.
+
+    Long because it is one pass over the records, in file order, that must keep every kind
+    of record and its index together; split, each piece would need the writer's whole state.
     """
     src, dst = Path(src), Path(dst)
     if not src.is_file():
