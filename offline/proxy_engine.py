@@ -303,6 +303,7 @@ class _Proxy:
         self._control_tasks: set[asyncio.Task] = set()
 
     async def open(self) -> None:
+        """Bind the listening (and control) sockets on the running loop; an OSError when taken."""
         self.loop = asyncio.get_running_loop()
         self.link_open = asyncio.Event()
         self.link_open.set()
