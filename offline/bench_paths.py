@@ -32,14 +32,9 @@ KEY = "clarke/bench/0/measured"
 
 
 def _settings_env(connect: str, mode: str, security_dir: Path | None, role: str, host: str | None) -> dict:
-    env = {"CLARKE_ZENOH_CONNECT": connect, "CLARKE_ZENOH_MODE": mode, "CLARKE_SECURITY": "off"}
-    if security_dir is not None:
-        env.update(CLARKE_SECURITY="on", CLARKE_SECURITY_CREDENTIALS_FILE=str(security_dir / "users" / f"{role}.cred"),
-                   CLARKE_SECURITY_CA_FILE=str(security_dir / "ca.pem"))
-        if host:
-            env.update(CLARKE_SECURITY_CERT_FILE=str(security_dir / f"{host}.pem"),
-                       CLARKE_SECURITY_KEY_FILE=str(security_dir / f"{host}.key"))
-    return env
+    from offline.deploy import security_env
+
+    return {"CLARKE_ZENOH_CONNECT": connect, "CLARKE_ZENOH_MODE": mode, **security_env(security_dir, role, host)}
 
 
 def _endpoint_main(argv: list[str]) -> int:

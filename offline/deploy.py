@@ -90,6 +90,22 @@ class Procs:
         return took
 
 
+def security_env(security_dir: Path | None, name: str, host: str | None = None) -> dict:
+    """The security settings of process ``name`` (its role's credentials; ``host``'s certificate if given)."""
+    if security_dir is None:
+        return {"CLARKE_SECURITY": "off"}
+    from common.security import role_of
+
+    d = security_dir
+    out = {"CLARKE_SECURITY": "on", "CLARKE_SECURITY_CREDENTIALS_FILE": str(d / "users" / f"{role_of(name)}.cred"),
+           "CLARKE_SECURITY_CA_FILE": str(d / "ca.pem")}
+    if host:
+        out.update(CLARKE_SECURITY_CERT_FILE=str(d / f"{host}.pem"), CLARKE_SECURITY_KEY_FILE=str(d / f"{host}.key"))
+    if name == "router":
+        out["CLARKE_SECURITY_DICTIONARY_FILE"] = str(d / "users" / "dictionary.txt")
+    return out
+
+
 class Placement:
     """Where each process runs and how it reaches Zenoh: one host on loopback (the default).
 
@@ -109,18 +125,7 @@ class Placement:
         return {**out, **self._security_env(name)}
 
     def _security_env(self, name: str, host: str | None = None) -> dict:
-        if self.security_dir is None:
-            return {"CLARKE_SECURITY": "off"}
-        from common.security import role_of
-
-        d = self.security_dir
-        out = {"CLARKE_SECURITY": "on", "CLARKE_SECURITY_CREDENTIALS_FILE": str(d / "users" / f"{role_of(name)}.cred"),
-               "CLARKE_SECURITY_CA_FILE": str(d / "ca.pem")}
-        if host:
-            out.update(CLARKE_SECURITY_CERT_FILE=str(d / f"{host}.pem"), CLARKE_SECURITY_KEY_FILE=str(d / f"{host}.key"))
-        if name == "router":
-            out["CLARKE_SECURITY_DICTIONARY_FILE"] = str(d / "users" / "dictionary.txt")
-        return out
+        return security_env(self.security_dir, name, host)
 
     def argv(self, name: str, argv: list[str]) -> list[str]:
         """The command line of process ``name`` (entering its host where there are hosts)."""
