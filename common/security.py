@@ -59,8 +59,8 @@ class Role:
     doc: str = field(default="", compare=False)
 
 
-_OWN = ("description",)  # every service answers the description queryable; only the bridge's
-#                          declaration passes the router (``serve`` of the bridge)
+# Every service declares the description queryable; only the bridge's declaration passes the
+# router (the bridge's ``serve``).
 
 #: The roles and their rights: the one table every router's access control is generated from.
 ROLES: dict[str, Role] = {
