@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 
+from .drives import SegmentDrives, drives_from_dict
 from .errors import ConfigError, ValidationError
 from .layout import JointLayout, symmetric_angles
 from .trajectory import MODES
@@ -51,6 +52,7 @@ class SegmentDesign:
     distance_m: tuple[float, ...]
     psi_rad: tuple[float, ...]
     layout: JointLayout = field(repr=False)
+    drives: SegmentDrives | None = None     # [segments.drives] (CANopen, common/drives.py)
 
     @property
     def reference_distance_m(self) -> float:
@@ -59,8 +61,11 @@ class SegmentDesign:
 
     def to_dict(self) -> dict:
         """The segment's ``[[segments]]`` table of a robot file."""
-        return {"n": self.n, "length_m": self.length_m,
-                "distance_m": list(self.distance_m), "psi_rad": list(self.psi_rad)}
+        out = {"n": self.n, "length_m": self.length_m,
+               "distance_m": list(self.distance_m), "psi_rad": list(self.psi_rad)}
+        if self.drives is not None:
+            out["drives"] = self.drives.to_dict()
+        return out
 
 
 @dataclass(frozen=True)
@@ -95,7 +100,8 @@ class RobotConfig:
                 "plant": asdict(self.plant), "segments": [s.to_dict() for s in self.segments]}
 
 
-def make_segment(index: int, n: int, length_m: float, distance_m=0.01, psi_rad=None) -> SegmentDesign:
+def make_segment(index: int, n: int, length_m: float, distance_m=0.01, psi_rad=None,
+                 drives: dict | None = None) -> SegmentDesign:
     """Build and validate one segment; errors name the segment."""
     where = f"segment {index}: "
     if isinstance(n, bool) or not isinstance(n, int) or n < 3:
@@ -116,8 +122,9 @@ def make_segment(index: int, n: int, length_m: float, distance_m=0.01, psi_rad=N
         layout = JointLayout(psi, dist, where=where)
     except ValidationError as exc:
         raise ConfigError(str(exc)) from exc
+    table = None if drives is None else drives_from_dict(drives, n, where)
     return SegmentDesign(index, n, float(length_m), tuple(float(x) for x in layout.distance_m),
-                         tuple(float(x) for x in layout.psi), layout)
+                         tuple(float(x) for x in layout.psi), layout, table)
 
 
 def _number(section: str, name: str, value, minimum: float | None = None, strict: bool = True) -> None:
@@ -196,12 +203,13 @@ def robot_from_dict(data: dict, source: str = "robot file") -> RobotConfig:
                           f"got {raw_segments!r:.80}")
     segs = []
     for i, seg in enumerate(raw_segments):
-        unknown = set(seg) - {"n", "length_m", "distance_m", "psi_rad"}
+        unknown = set(seg) - {"n", "length_m", "distance_m", "psi_rad", "drives"}
         if unknown:
             raise ConfigError(f"{source}: segment {i}: unknown key(s) {sorted(unknown)}")
         if "n" not in seg or "length_m" not in seg:
             raise ConfigError(f"{source}: segment {i}: n and length_m are required")
-        segs.append(make_segment(i, seg["n"], seg["length_m"], seg.get("distance_m", 0.01), seg.get("psi_rad")))
+        segs.append(make_segment(i, seg["n"], seg["length_m"], seg.get("distance_m", 0.01), seg.get("psi_rad"),
+                                 seg.get("drives")))
     return RobotConfig(name, tuple(segs), fw, plant)
 
 
