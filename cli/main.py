@@ -103,8 +103,9 @@ def cmd_bench(args) -> int:
 
 
 SERVICES = ("router", "planner", "trajectory", "controller", "encoder", "sim-plant", "recorder", "bridge",
-            "actuator-sim")
-_SERVICE_MODULES = {"bridge": "robot_bridge.bridge", "actuator-sim": "robot_bridge.actuator_service"}
+            "actuator-sim", "drive-sim")
+_SERVICE_MODULES = {"bridge": "robot_bridge.bridge", "actuator-sim": "robot_bridge.actuator_service",
+                    "drive-sim": "robot_bridge.drive_sim_service"}
 
 
 def _add_settings_flags(p: argparse.ArgumentParser) -> None:
@@ -121,13 +122,17 @@ def _add_settings_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--router-connect", dest="zenoh_router_connect", action="append",
                    help="router: another router's endpoint to link to (repeatable)")
     g.add_argument("--security", choices=("off", "on"), help="security profile (docs/security.md; default off)")
+    g.add_argument("--bus-protocol", dest="bus_protocol", choices=("clarke", "canopen"),
+                   help="bridge: the project's frames (docs/can-protocol.md) or CANopen CiA 402 drives "
+                        "(docs/canopen.md); default clarke")
     g.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
                    help="any other setting, e.g. --set measured_timeout_s=0.2 (repeatable)")
 
 
 def _settings_cli(args) -> dict:
     cli = {k: getattr(args, k, None) for k in ("robot_file", "robot", "segments", "zenoh_mode", "zenoh_connect",
-                                               "zenoh_listen", "zenoh_config", "zenoh_router_connect", "security")}
+                                               "zenoh_listen", "zenoh_config", "zenoh_router_connect", "security",
+                                               "bus_protocol")}
     for k in ("zenoh_connect", "zenoh_listen", "zenoh_router_connect"):
         if cli[k]:
             cli[k] = ",".join(cli[k])
@@ -173,7 +178,10 @@ def cmd_run(args) -> int:
 
     cli = _settings_cli(args)
     settings, robot = load_service_config(cli)
-    if args.service in ("bridge", "actuator-sim"):
+    if args.service == "drive-sim" or (args.service == "bridge" and settings.bus_protocol == "canopen"):
+        from common.drives import check_drives_fit
+        check_drives_fit(robot)
+    elif args.service in ("bridge", "actuator-sim"):
         from robot_bridge.frames import check_robot_fits_protocol
         check_robot_fits_protocol(robot)
     outputs = {"bridge": ("bus_log",), "recorder": ("recorder_path",)}.get(args.service, ())

@@ -83,6 +83,7 @@ class Settings:
     plant_seed: int = 0
     sim_start_clarke_m: tuple[float, ...] = ()  # simulated actuators start here: re, im per segment (default straight)
     # robot bridge and simulated actuator bus
+    bus_protocol: str = "clarke"              # "clarke" (docs/can-protocol.md) or "canopen" (CiA 402, docs/canopen.md)
     can_interface: str = "virtual"            # "virtual" (in-process, simulated bus embedded) or "socketcan"
     can_channel: str = "vcan0"
     can_fd: bool = False
@@ -124,7 +125,8 @@ _SECTIONS["services"] = ({f.name for f in fields(Settings)} - _SECTIONS["zenoh"]
 #: Settings with a flag of their own; every other one is ``--set NAME=VALUE``.
 FLAGS = {"robot_file": "--robot-file", "robot": "--robot", "segments": "--segments", "zenoh_mode": "--zenoh-mode",
          "zenoh_connect": "--connect", "zenoh_listen": "--listen", "zenoh_config": "--zenoh-config",
-         "zenoh_router_connect": "--router-connect", "security": "--security"}
+         "zenoh_router_connect": "--router-connect", "security": "--security",
+         "bus_protocol": "--bus-protocol"}
 
 #: Zenoh 1.x link protocols, and whether their address ends in ``:<port>``.
 ZENOH_PROTOCOLS = {"tcp": True, "udp": True, "tls": True, "quic": True, "ws": True,
@@ -159,7 +161,8 @@ INT_RANGES = {"planner_seed": (0, None), "plant_seed": (0, None), "encoder_n": (
               "can_robot_id": (-1, 255), "realtime_priority": (0, 99)}
 #: Settings that take one of a few words.
 CHOICES = {"zenoh_mode": ZENOH_MODES, "planner_source": ("command", "sampler"), "encoder_target": ("goal", "desired"),
-           "can_interface": ("virtual", "socketcan"), "security": ("off", "on")}
+           "can_interface": ("virtual", "socketcan"), "security": ("off", "on"),
+           "bus_protocol": ("clarke", "canopen")}
 
 
 def parse_segments(spec: str, count: int, name: str = "segments") -> list[int]:

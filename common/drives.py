@@ -173,3 +173,17 @@ def robot_drives(robot) -> list[JointDrive]:
             raise ConfigError(f"node id {d.node_id} is given to both {seen[d.node_id].name} and {d.name}")
         seen[d.node_id] = d
     return out
+
+
+def check_drives_fit(robot) -> list[JointDrive]:
+    """The robot's drives, checked to represent its whole workspace: every joint's largest
+    displacement ``d_j * phi_max`` (eq. (9)) in both directions within the int32 of 0x607A."""
+    drives = robot_drives(robot)
+    phi_max = robot.framework.phi_max_rad
+    for d in drives:
+        reach = robot.segments[d.segment].distance_m[d.joint] * phi_max
+        try:
+            d.counts(reach), d.counts(-reach)
+        except ValidationError as exc:
+            raise ConfigError(f"{exc} (the joint reaches +-{reach:.4g} m at phi_max)") from None
+    return drives

@@ -12,6 +12,8 @@ Layout (``<robot>`` a single key chunk, ``<segment>`` the index 0..S-1 from base
     clarke/<robot>/stats/<service>/<instance>          periodic statistics of a service instance
     clarke/<robot>/planner/goto                        queryable: goal requests (clarke goto)
     clarke/<robot>/actuator-sim/faults                 queryable: simulated bus faults (tests)
+    clarke/<robot>/drive-sim/faults                    queryable: simulated CiA 402 drives' faults (tests)
+    clarke/<robot>/bridge/reset-faults                 queryable: clear drive faults, re-enable (CANopen)
 
 Patterns (``*_pattern``) are key expressions for subscribers; ``parse_*`` split keys back.
 """
@@ -149,6 +151,16 @@ def expand_segments(compact: str) -> list[int]:
         lo, _, hi = run.partition("-")
         out.extend(range(int(lo), int(hi or lo) + 1))
     return out
+
+
+def drive_faults_key(robot: str) -> str:
+    """``clarke/<robot>/drive-sim/faults``: queryable of the simulated CiA 402 drives (tests)."""
+    return f"{ROOT}/{_chunk('robot', robot)}/drive-sim/faults"
+
+
+def reset_faults_key(robot: str) -> str:
+    """``clarke/<robot>/bridge/reset-faults``: queryable of the bridge, CANopen only (clarke reset-faults)."""
+    return f"{ROOT}/{_chunk('robot', robot)}/bridge/reset-faults"
 
 
 def actuator_faults_key(robot: str) -> str:

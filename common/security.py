@@ -64,10 +64,14 @@ class Role:
 
 #: The roles and their rights: the one table every router's access control is generated from.
 ROLES: dict[str, Role] = {
-    "bridge": Role(put=("*/measured",), subscribe=("*/command",), serve=("description", "actuator-sim/faults"),
-                   doc="robot bridge: measurements from the bus; serves the robot description and faults"),
+    "bridge": Role(put=("*/measured",), subscribe=("*/command",),
+                   serve=("description", "actuator-sim/faults", "drive-sim/faults", "bridge/reset-faults"),
+                   doc="robot bridge: measurements from the bus; serves the robot description, faults and "
+                       "the drives' fault reset"),
     "actuator-sim": Role(serve=("actuator-sim/faults",),
                          doc="simulated actuator bus on SocketCAN: serves its fault settings"),
+    "drive-sim": Role(serve=("drive-sim/faults",),
+                      doc="simulated CiA 402 drives on SocketCAN: serves their fault settings"),
     "controller": Role(put=("*/command",), subscribe=("*/measured", "*/desired"),
                        doc="the one source of commands"),
     "trajectory": Role(put=("*/desired",), subscribe=("*/goal", "*/measured"),
@@ -82,8 +86,9 @@ ROLES: dict[str, Role] = {
     "router": Role(doc="a router's own session (its stats and token)"),
     "external": Role(put=("*/external/*/joints",), subscribe=("*/external/*/state",), service=False,
                      doc="an external framework feeding an encoder"),
-    "operator": Role(subscribe=("**",), ask=("planner/goto", "actuator-sim/faults", "description"), service=False,
-                     doc="a person or tool that sends gotos and fault requests"),
+    "operator": Role(subscribe=("**",), ask=("planner/goto", "actuator-sim/faults", "drive-sim/faults",
+                                                         "bridge/reset-faults", "description"), service=False,
+                     doc="a person or tool that sends gotos, fault requests and fault resets"),
     "viewer": Role(subscribe=("**",), service=False, doc="read-only: subscribes and lists live services (clarke status)"),
 }
 

@@ -168,6 +168,11 @@ class Bridge:
         self.monitor.bus_ok()
         return True
 
+    def write_targets(self, s: int, joint_targets: np.ndarray) -> bool:
+        """The hardware side: segment ``s``'s limited joint targets [m] to the bus (here: its
+        frame set, now); True when they went out. The CANopen bridge stores them for the next SYNC."""
+        return self._send_frames(self.encoder.frames(s, joint_targets))
+
     def on_command(self, s: int, msg: dict, now_ns: int) -> None:
         """A validated command: it becomes the segment's pending target, sent now if a frame set is due."""
         t = time.monotonic()
@@ -251,7 +256,7 @@ class Bridge:
             self.svc.stats.count("events", f"clamped_{hit}")
         # Sent under the lock: frames leave in the order their counters were drawn, and a
         # hold frame computed before this command can never follow it onto the bus.
-        sent = self._send_frames(self.encoder.frames(s, joint_targets))
+        sent = self.write_targets(s, joint_targets)
         # Timed when the send returned, later than the frames really left: conservative for
         # both the frame rate (see _due_s) and the rate allowance, which runs from here to the
         # decision time of the next set (earlier than those frames leave).
@@ -343,17 +348,22 @@ class Bridge:
             self.svc.stats.count("rejected", "frame_field")
             self.svc.log.debug("bridge: %s", exc)
             return
+        if kind == Kind.HEARTBEAT:
+            with self.lock:
+                self.monitor.heard((s, index), now)
+            return
+        if index >= self.seg[s].feedback.joints.shape[0]:
+            self.svc.stats.count("events", "foreign_frame")
+            return
+        self.on_joint_feedback(s, index, decoded.position_m, rx_s)
+
+    def on_joint_feedback(self, s: int, index: int, position_m: float, rx_s: float) -> None:
+        """One joint's position [m] received at bus time ``rx_s``; ``measured`` when the set is complete."""
         publish = None
         with self.lock:
-            if kind == Kind.HEARTBEAT:
-                self.monitor.heard((s, index), now)
-                return
             seg = self.seg[s]
             feedback = seg.feedback
-            if index >= feedback.joints.shape[0]:
-                self.svc.stats.count("events", "foreign_frame")
-                return
-            if feedback.add(index, decoded.position_m, rx_s) and not self.monitor.segment_silent(s):
+            if feedback.add(index, position_m, rx_s) and not self.monitor.segment_silent(s):
                 joints = feedback.take()
                 clarke = self.transmission[s].clarke(joints)
                 seg.measured_clarke = clarke
@@ -386,7 +396,11 @@ class Bridge:
 
 
 def main(robot: RobotConfig, settings: Settings) -> int:
-    """Run the robot bridge for the segments of ``settings`` until stopped."""
+    """Run the robot bridge for the segments of ``settings`` until stopped (CANopen drives when
+    ``bus_protocol = "canopen"``: :mod:`robot_bridge.canopen_bridge`)."""
+    if settings.bus_protocol == "canopen":
+        from .canopen_bridge import main as canopen_main
+        return canopen_main(robot, settings)
     segments = settings.segment_indices(len(robot.segments))
     with Service("bridge", robot, settings, segments) as svc:
         robot_id = settings.robot_id

@@ -19,7 +19,8 @@ python-can's ``BusABC``). Back-ends, chosen by :func:`open_bus` from configurati
 
 ``CanBus(interface, channel, ...)`` is kept as a call: it is :func:`open_bus`.
 
-This is the only module of the project that imports python-can. Frames cross this seam as
+This is the only module of the project that imports python-can (the ``canopen`` package,
+used by :mod:`robot_bridge.canopen_master` and the simulated drives, builds on it too). Frames cross this seam as
 :class:`robot_bridge.can_ids.Frame` (plain data); errors of the bus surface as
 :class:`BusError` with the reason, never as python-can exceptions.
 """
@@ -154,6 +155,17 @@ class SocketCanBus(_PythonCanBus):
 
 
 _BACKENDS: dict[str, type[_PythonCanBus]] = {"socketcan": SocketCanBus, "virtual": VirtualCanBus}
+
+
+def open_python_can_bus(interface: str, channel: str, fd: bool = False):
+    """A raw python-can bus, for a CANopen *slave* stack (``canopen.LocalNode`` needs one: its
+    heartbeat uses the bus's periodic send). The bridge's master side goes through :class:`CanBus`."""
+    if interface not in INTERFACES:
+        raise ClarkeError(f"bus interface must be one of {INTERFACES}, got {interface!r}")
+    try:
+        return can.Bus(interface=interface, channel=channel, fd=fd)
+    except (can.CanError, OSError, ValueError) as exc:
+        raise BusError(f"cannot open {interface} bus {channel!r}: {exc}") from None
 
 
 def open_bus(interface: str, channel: str, fd: bool = False, receive_own_messages: bool = False,

@@ -72,6 +72,11 @@ def _idle(net, bus, log, ready) -> dict:
     for node, t in beats.items():
         assert len(t) >= IDLE_S / HEARTBEAT_S - 1, (node, len(t))
     rates = {f"S{s}J{j}": round(len(t) / IDLE_S, 1) for (s, j), t in feedback.items()}
+    intervals = np.concatenate([np.diff(t) for t in beats.values()])
+    print(f"idle {IDLE_S:.0f} s: heartbeat intervals p50 {np.median(intervals) * 1e3:.1f} ms, "
+          f"max {intervals.max() * 1e3:.1f} ms (limit {1.5 * HEARTBEAT_S * 1e3:.0f}); feedback "
+          f"{min(rates.values())}-{max(rates.values())} frames/s per node; "
+          f"node_silent {stats['events'].get('node_silent', 0)}, hold {stats['events'].get('hold', 0)}")
     assert min(rates.values()) >= 0.95 / FEEDBACK_S, f"feedback frames per second below the rate: {rates}"
     assert stats["events"].get("node_silent", 0) == 0, stats["events"]
     return stats

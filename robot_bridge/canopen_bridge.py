@@ -1,0 +1,176 @@
+"""The robot bridge over CANopen CiA 402 drives (``bus_protocol = "canopen"``, docs/canopen.md).
+
+The same :class:`~robot_bridge.bridge.Bridge` (commands, limits in Clarke space, the send gate,
+the hold, ``measured``), with the hardware side swapped behind its two hooks:
+
+- :meth:`CanopenBridge.write_targets` turns a segment's limited joint targets into drive
+  positions (``offset + polarity * counts_per_m * rho``, :mod:`common.drives`) and stores them;
+  every sample the watchdog tick ends with :meth:`~robot_bridge.canopen_master.CanopenMaster.cycle`,
+  which sends them as RPDOs followed by SYNC (so the targets of the previous command go out);
+- received frames go to the master; each TPDO answer becomes a joint position for
+  :meth:`~robot_bridge.bridge.Bridge.on_joint_feedback`, so ``measured`` is published as with
+  the project's own frames.
+
+Faults stop the robot (Quick stop to every drive, status ``fault:S<s>J<j>``); commands are then
+declined (``declined.drive_fault``) until ``clarke reset-faults`` asks the queryable
+``clarke/<robot>/bridge/reset-faults``, after which commands resume rate-limited from the
+measured position.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import msgpack
+import numpy as np
+
+from common import keys
+from common.config import Settings
+from common.drives import robot_drives
+from common.errors import ValidationError
+from common.robot import RobotConfig
+from services.runtime import Service
+
+from .bridge import Bridge
+from .bus import CanBus, open_bus, open_python_can_bus
+from .canopen_master import CanopenMaster, StartupError
+from .can_ids import Frame
+
+
+class CanopenBridge(Bridge):
+    """The bridge with CiA 402 drives as its hardware side."""
+
+    def __init__(self, svc: Service, robot: RobotConfig, settings: Settings, segments: list[int], bus: CanBus):
+        """As :class:`Bridge`; the drives of ``segments`` come from the robot file's drive tables."""
+        super().__init__(svc, robot, settings, segments, bus)
+        self.drives = [d for d in robot_drives(robot) if d.segment in segments]
+        self.drive_of = {(d.segment, d.joint): d for d in self.drives}
+        self.master = CanopenMaster(bus, self.drives, self.sample_time_s, settings.heartbeat_period_s,
+                                    on_position=self._on_position, on_heartbeat=self._on_heartbeat,
+                                    on_fault=self._on_fault, stats=svc.stats)
+        self._reported_silent: set[tuple[int, int]] = set()
+
+    # -------------------------------------------------------------- hardware hooks
+    def write_targets(self, s: int, joint_targets: np.ndarray) -> bool:
+        """Store segment ``s``'s targets as drive counts for the next cycle (not while faulted)."""
+        if self.master.faults:
+            self.svc.stats.count("declined", "drive_fault")
+            return False
+        try:
+            counts = [self.drive_of[(s, j)].counts(float(rho)) for j, rho in enumerate(joint_targets)]
+        except ValidationError as exc:
+            self.svc.stats.count("events", "target_out_of_range")
+            self.svc.log.error("bridge: %s", exc)
+            return False
+        for j, c in enumerate(counts):
+            self.master.set_target((s, j), c)
+        return True
+
+    def on_frame(self, frame: Frame, rx_s: float) -> None:
+        """Every received frame goes to the CANopen stack."""
+        self.master.notify(frame, rx_s)
+
+    def _on_position(self, key: tuple[int, int], metres: float, rx_s: float) -> None:
+        self.on_joint_feedback(key[0], key[1], metres, rx_s)
+
+    def _on_heartbeat(self, key: tuple[int, int], now_s: float) -> None:
+        with self.lock:
+            self.monitor.heard(key, now_s)
+
+    def _on_fault(self, key: tuple[int, int], reason: str) -> None:
+        with self.lock:
+            for seg in self.seg.values():
+                seg.recover_from_measured = True
+                seg.pending = None
+
+    # -------------------------------------------------------------- per sample
+    def watchdog(self) -> None:
+        """The bridge's watchdog, heartbeat timeouts as drive faults, then RPDOs and SYNC."""
+        super().watchdog()
+        for key in self.monitor.silent - self._reported_silent:
+            self.master.heartbeat_lost(key)
+        self._reported_silent = set(self.monitor.silent)
+        self.master.cycle()
+        faults = self.master.status()
+        if faults:
+            base = self.svc.stats.status
+            self.svc.stats.status = " ".join(([] if base == "ok" else [base]) + faults)
+        self.svc.stats.detail.update(canopen=self.master.detail())
+
+    def reset_faults(self) -> dict:
+        """``clarke reset-faults``: clear the drives' faults and enable them again."""
+        result = self.master.reset_faults()
+        with self.lock:
+            for seg in self.seg.values():
+                seg.recover_from_measured = True
+        self._reported_silent = set(self.monitor.silent)
+        self.svc.log.info("bridge: drive faults reset (%s); drives enabled", result["cleared"] or "none")
+        return result
+
+
+def serve_reset(svc: Service, robot: RobotConfig, bridge: CanopenBridge) -> None:
+    """Queryable ``clarke/<robot>/bridge/reset-faults``: answers ``{"ok": True, "cleared": {...}}``
+    or ``{"ok": False, "error": ...}`` (one reset at a time)."""
+    busy = threading.Lock()
+
+    def on_query(query):
+        """Reset the drives' faults and answer with what was cleared."""
+        if not busy.acquire(blocking=False):
+            reply = {"ok": False, "error": "a reset is already running"}
+        else:
+            try:
+                reply = {"ok": True, **bridge.reset_faults()}
+                svc.stats.count("events", "reset_request")
+            except Exception as exc:  # an answer, never an exception in Zenoh's thread
+                svc.stats.count("rejected", "reset_request")
+                reply = {"ok": False, "error": str(exc)}
+            finally:
+                busy.release()
+        query.reply(keys.reset_faults_key(robot.name), msgpack.packb(reply, use_bin_type=True))
+    svc.queryable(keys.reset_faults_key(robot.name), on_query)
+
+
+def main(robot: RobotConfig, settings: Settings) -> int:
+    """Run the CANopen bridge for the segments of ``settings`` until stopped."""
+    segments = settings.segment_indices(len(robot.segments))
+    with Service("bridge", robot, settings, segments) as svc:
+        bus = open_bus(settings.can_interface, settings.can_channel)
+        threads, sim, sim_bus = [], None, None
+        try:
+            if settings.bus_log:
+                bus.log_to(settings.bus_log)
+            if settings.can_interface == "virtual":
+                from .drive_sim import SimulatedDrives
+                from .drive_sim_service import serve_faults as serve_drive_faults
+                sim_bus = open_python_can_bus("virtual", settings.can_channel)
+                sim = SimulatedDrives(robot, settings, sim_bus, segments)
+                serve_drive_faults(svc, robot, sim)
+                threads.append(threading.Thread(target=sim.run, args=(svc.stop,), name="drive-sim", daemon=True))
+            bridge = CanopenBridge(svc, robot, settings, segments, bus)
+            threads.append(threading.Thread(target=bridge.rx_loop, name="bridge-rx", daemon=True))
+            for th in threads:
+                th.start()
+            try:
+                took = bridge.master.start()
+            except StartupError as exc:
+                svc.log.error("bridge: %s", exc)
+                return 1
+            svc.stats.detail.update(canopen_startup_s=round(took, 3))
+            svc.subscribe_segments("command", segments, on_message=bridge.on_command)
+            serve_reset(svc, robot, bridge)
+            svc.declare_alive()
+            svc.log.info("bridge: CANopen on %s bus %s, %d drives in operation enabled after %.2f s%s",
+                         settings.can_interface, settings.can_channel, len(bridge.drives), took,
+                         ", simulated drives in-process" if sim else "")
+            svc.make_realtime()
+            bridge.run(svc.stop)
+        finally:
+            svc.stop.set()
+            for th in threads:
+                th.join(timeout=1.0)
+            if sim is not None:
+                sim.close()
+            bus.close()
+            if sim_bus is not None:
+                sim_bus.shutdown()
+    return 0

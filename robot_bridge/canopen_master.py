@@ -1,0 +1,380 @@
+"""CANopen master of a robot's CiA 402 drives: start-up, the cyclic SYNC/PDO exchange, supervision.
+
+Built on the ``canopen`` package (object dictionary from the shipped EDS, SDO client, NMT,
+PDO maps, EMCY consumer), with its network routed through this project's bus seam
+(:class:`_SeamNetwork`: frames leave by :meth:`robot_bridge.bus.CanBus.send`, so they are in
+the bus log, and enter by :meth:`CanopenMaster.notify` from the bridge's receive thread).
+
+Start-up (:meth:`CanopenMaster.start`; docs/canopen.md shows it as a timeline of frames):
+
+1. NMT reset communication (broadcast), then every node's boot-up message, within a bounded
+   time; the error names the missing nodes.
+2. SDO configuration per node, all nodes at once: RPDO1 = controlword 0x6040 + target
+   position 0x607A, TPDO1 = statusword 0x6041 + position actual 0x6064, both synchronous
+   (transmission type 1); producer heartbeat 0x1017; modes of operation 0x6060 = 8 (cyclic
+   synchronous position, checked on 0x6061); interpolation period 0x60C2 = the sample time;
+   following error window 0x6065. A refused SDO names node, object and abort code.
+3. The master consumes the heartbeats (:class:`~robot_bridge.node_monitor.NodeMonitor`: silent
+   after 1.5 periods).
+4. NMT start (broadcast).
+5. Each drive through the CiA 402 state machine to Operation enabled (Shutdown, Switch on,
+   Enable operation) by SDO, each step checked on the statusword, within a bounded time; the
+   error names the node and the state it stayed in. Before that the drive's target position is
+   set to its actual position, so enabling moves nothing.
+
+Cyclic (:meth:`CanopenMaster.cycle`, once per sample): an RPDO1 to every drive in Operation
+enabled with the latest target, then SYNC (COB-ID 0x080). The drives act on the SYNC and answer
+with TPDO1; each answer gives the joint's position to ``on_position``.
+
+Supervision: a drive whose statusword shows Fault (bit 3) or a following error (bit 13), a
+heartbeat timeout, or a boot-up message during the run (a reboot) faults the robot: every
+drive still enabled gets Quick stop (controlword 0x0002, target = its actual position) in the
+next cycle, and no RPDO goes to a drive that is not in Operation enabled. EMCY frames are
+decoded and counted. :meth:`CanopenMaster.reset_faults` is the only way back: a fault-reset
+edge (0x6040 bit 7) on faulted drives, re-configuration of rebooted ones, then the start-up's
+step 5 for every drive.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from importlib import resources
+
+import canopen
+from canopen.sdo import SdoAbortedError, SdoCommunicationError
+
+from common.drives import JointDrive
+from common.errors import ClarkeError
+
+from . import cia402
+from .bus import BusError, CanBus
+from .can_ids import Frame
+
+log = logging.getLogger(__name__)
+
+#: SDO abort codes (CiA 301) named in errors.
+ABORT_CODES = {
+    0x05040000: "SDO protocol timed out", 0x06010000: "unsupported access to an object",
+    0x06010001: "attempt to read a write-only object", 0x06010002: "attempt to write a read-only object",
+    0x06020000: "object does not exist", 0x06040041: "object cannot be mapped to the PDO",
+    0x06040042: "PDO length exceeded", 0x06060000: "access failed due to a hardware error",
+    0x06070010: "data type does not match", 0x06090011: "sub-index does not exist",
+    0x06090030: "value range exceeded", 0x08000000: "general error",
+    0x08000020: "data cannot be stored or transferred", 0x08000021: "local control prevents it",
+    0x08000022: "device state prevents it",
+}
+
+
+def eds_path() -> str:
+    """The shipped EDS of the simulated drive (``robot_bridge/data/clarke_drive.eds``)."""
+    return str(resources.files("robot_bridge").joinpath("data/clarke_drive.eds"))
+
+
+class StartupError(ClarkeError):
+    """The drives did not reach Operation enabled; the message names node and reason."""
+
+
+class _SeamNetwork(canopen.Network):
+    """A canopen network whose frames go through a :class:`CanBus` (canopen's documented hook)."""
+
+    def __init__(self, bus: CanBus, on_send_error):
+        super().__init__(None)
+        self.seam, self.on_send_error = bus, on_send_error
+
+    def send_message(self, can_id: int, data, remote: bool = False) -> None:
+        """Put one frame on the seam; a failed send is reported, never raised into canopen."""
+        try:
+            self.seam.send(Frame(can_id, bytes(data), False, False))
+        except BusError as exc:
+            self.on_send_error(exc)
+            raise
+
+
+class Drive:
+    """One drive as the master sees it (state from the latest statusword)."""
+
+    def __init__(self, joint: JointDrive, node: canopen.RemoteNode):
+        self.joint, self.node = joint, node
+        self.state: cia402.State | None = None
+        self.actual_counts: int | None = None
+        self.target_counts: int | None = None
+        self.quick_stop_due = False
+        self.needs_config = False           # rebooted: configure again before enabling
+
+    @property
+    def key(self) -> tuple[int, int]:
+        """(segment, joint)."""
+        return self.joint.segment, self.joint.joint
+
+    @property
+    def name(self) -> str:
+        """``S<s>J<j> (node <id>)``."""
+        return f"{self.joint.name} (node {self.joint.node_id})"
+
+
+class CanopenMaster:
+    """The bridge's CANopen side for a set of drives on one bus."""
+
+    def __init__(self, bus: CanBus, drives: list[JointDrive], sample_time_s: float, heartbeat_period_s: float,
+                 on_position=None, on_heartbeat=None, on_fault=None, stats=None, eds: str | None = None,
+                 sdo_timeout_s: float = 0.5):
+        """``on_position(key, metres, rx_s)``, ``on_heartbeat(key, monotonic_s)`` and
+        ``on_fault(key, reason)`` are called from the receive thread; ``stats`` counts events."""
+        self.sample_time_s, self.heartbeat_period_s = sample_time_s, heartbeat_period_s
+        self.on_position = on_position or (lambda key, m, t: None)
+        self.on_heartbeat = on_heartbeat or (lambda key, t: None)
+        self.on_fault = on_fault or (lambda key, reason: None)
+        self.stats = stats
+        self.lock = threading.Lock()
+        self.network = _SeamNetwork(bus, lambda exc: self._count("events", "send_failed"))
+        self.drives: dict[int, Drive] = {}
+        path = eds or eds_path()
+        for joint in drives:
+            node = canopen.RemoteNode(joint.node_id, canopen.import_od(path, joint.node_id))
+            node.sdo.RESPONSE_TIMEOUT = sdo_timeout_s
+            self.network.add_node(node)
+            drive = self.drives[joint.node_id] = Drive(joint, node)
+            node.tpdo[1].add_callback(lambda m, d=drive: self._on_tpdo(d, m))
+            node.emcy.add_callback(lambda e, d=drive: self._on_emcy(d, e))
+            self.network.subscribe(cia402.HEARTBEAT_BASE + joint.node_id,
+                                   lambda can_id, data, ts, d=drive: self._on_heartbeat(d, data))
+        self.faults: dict[str, str] = {}     # S<s>J<j> -> reason; non-empty: the robot is stopped
+        self.emcy: list[dict] = []           # the latest EMCY frames, newest last
+        self.started = False
+        self._boot_seen: set[int] = set()
+        self.sync_sent = 0
+
+    # ------------------------------------------------------------ plumbing
+    def _count(self, group: str, name: str) -> None:
+        if self.stats is not None:
+            self.stats.count(group, name)
+
+    def notify(self, frame: Frame, rx_s: float) -> None:
+        """Feed one received frame to canopen (called by the bridge's receive thread)."""
+        if frame.is_extended_id:
+            self._count("events", "foreign_frame")
+            return
+        self.network.notify(frame.arbitration_id, frame.data, rx_s)
+
+    # ------------------------------------------------------------ receive side
+    def _on_heartbeat(self, drive: Drive, data: bytes) -> None:
+        if not data:
+            return
+        if data[0] == cia402.NMT_BOOTUP:
+            self._boot_seen.add(drive.joint.node_id)
+            if self.started:
+                self._count("events", "drive_reboot")
+                drive.needs_config = True
+                drive.state = None
+                self._fault(drive, "reboot")
+            return
+        self.on_heartbeat(drive.key, time.monotonic())
+
+    def _on_tpdo(self, drive: Drive, pdo_map) -> None:
+        statusword = pdo_map[cia402.STATUSWORD].raw
+        counts = pdo_map[cia402.POSITION_ACTUAL].raw
+        state = cia402.state_of(statusword)
+        drive.actual_counts = counts
+        before, drive.state = drive.state, state
+        if self.started and before is cia402.State.OPERATION_ENABLED:
+            if statusword & cia402.SW_FOLLOWING_ERROR:
+                self._fault(drive, "following_error")
+            elif state in (cia402.State.FAULT, cia402.State.FAULT_REACTION_ACTIVE):
+                self._fault(drive, "drive_fault")
+        self.on_position(drive.key, drive.joint.metres(counts), pdo_map.timestamp or time.time())
+
+    def _on_emcy(self, drive: Drive, entry) -> None:
+        self._count("events", "emcy")
+        record = {"drive": drive.joint.name, "node": drive.joint.node_id, "code": f"0x{entry.code:04X}",
+                  "register": f"0x{entry.register:02X}", "name": cia402.emcy_name(entry.code)}
+        with self.lock:
+            self.emcy = (self.emcy + [record])[-8:]
+        log.warning("EMCY from %s: %s (code %s, register %s)", drive.name, record["name"], record["code"],
+                    record["register"])
+
+    def heartbeat_lost(self, key: tuple[int, int]) -> None:
+        """The bridge's node monitor judged a drive silent: the robot stops."""
+        drive = next((d for d in self.drives.values() if d.key == key), None)
+        if drive is not None and self.started:
+            self._fault(drive, "heartbeat")
+
+    def _fault(self, drive: Drive, reason: str) -> None:
+        with self.lock:
+            new = drive.joint.name not in self.faults
+            self.faults.setdefault(drive.joint.name, reason)
+            for other in self.drives.values():
+                if other.state is cia402.State.OPERATION_ENABLED:
+                    other.quick_stop_due = True
+        if new:
+            self._count("events", f"fault_{reason}")
+            log.error("drive %s: %s: quick stop of every drive", drive.name, reason.replace("_", " "))
+            self.on_fault(drive.key, reason)
+
+    # ------------------------------------------------------------ cyclic
+    def set_target(self, key: tuple[int, int], counts: int) -> None:
+        """The target of a joint for the next cycle (counts, within int32 by JointDrive.counts)."""
+        self._by_key[key].target_counts = counts
+
+    @property
+    def _by_key(self) -> dict[tuple[int, int], Drive]:
+        return self.__dict__.setdefault("_key_index", {d.key: d for d in self.drives.values()})
+
+    def cycle(self) -> None:
+        """RPDO1 to every drive in Operation enabled (Quick stop where due), then SYNC."""
+        faulted = bool(self.faults)
+        for drive in self.drives.values():
+            if drive.state is not cia402.State.OPERATION_ENABLED or drive.target_counts is None:
+                continue
+            rpdo = drive.node.rpdo[1]
+            if drive.quick_stop_due or faulted:
+                drive.quick_stop_due = False
+                if drive.actual_counts is not None:
+                    drive.target_counts = drive.actual_counts
+                rpdo[cia402.CONTROLWORD].raw = cia402.CW_QUICK_STOP
+                drive.state = cia402.State.QUICK_STOP_ACTIVE   # until its statusword says otherwise
+                self._count("events", "quick_stop_sent")
+            else:
+                rpdo[cia402.CONTROLWORD].raw = cia402.CW_ENABLE_OPERATION
+            rpdo[cia402.TARGET_POSITION].raw = drive.target_counts
+            try:
+                rpdo.transmit()
+            except BusError:
+                return
+        try:
+            self.network.sync.transmit()
+            self.sync_sent += 1
+        except BusError:
+            pass
+
+    # ------------------------------------------------------------ start-up
+    def start(self, boot_timeout_s: float = 5.0, enable_timeout_s: float = 3.0) -> float:
+        """Bring every drive to Operation enabled (steps 1-5 above); returns the time it took [s]."""
+        t0 = time.monotonic()
+        self._boot_seen.clear()
+        self.network.nmt.send_command(0x82)      # reset communication, all nodes
+        deadline = time.monotonic() + boot_timeout_s
+        while time.monotonic() < deadline and not self._boot_seen >= set(self.drives):
+            time.sleep(0.005)
+        missing = sorted(set(self.drives) - self._boot_seen)
+        if missing:
+            names = ", ".join(self.drives[i].name for i in missing)
+            raise StartupError(f"CANopen start-up: no boot-up message from {names} within {boot_timeout_s:g} s "
+                               f"after NMT reset communication; check power, node ids and bitrate")
+        self._each(self._configure)
+        self.network.nmt.send_command(0x01)      # start remote node, all nodes
+        self._each(lambda d: self._enable(d, enable_timeout_s))
+        self.started = True
+        took = time.monotonic() - t0
+        log.info("CANopen: %d drives in operation enabled after %.2f s", len(self.drives), took)
+        return took
+
+    def _each(self, fn, drives=None) -> None:
+        todo = list(drives if drives is not None else self.drives.values())
+        with ThreadPoolExecutor(max_workers=max(1, len(todo)), thread_name_prefix="canopen-sdo") as pool:
+            errors = [f.exception() for f in [pool.submit(fn, d) for d in todo]]
+        errors = [e for e in errors if e is not None]
+        if errors:
+            if isinstance(errors[0], StartupError):
+                raise errors[0]
+            raise StartupError(f"CANopen start-up: {errors[0]}") from errors[0]
+
+    def _sdo(self, drive: Drive, what: str, fn):
+        try:
+            return fn()
+        except SdoAbortedError as exc:
+            text = ABORT_CODES.get(exc.code, "abort")
+            raise StartupError(f"CANopen start-up: {drive.name}: SDO {what} refused with abort code "
+                               f"0x{exc.code:08X} ({text})") from None
+        except SdoCommunicationError as exc:
+            raise StartupError(f"CANopen start-up: {drive.name}: SDO {what} got no answer ({exc})") from None
+
+    def _write(self, drive: Drive, index: int, sub: int, value: int) -> None:
+        od = drive.node.sdo[index] if not sub else drive.node.sdo[index][sub]
+        self._sdo(drive, f"write of 0x{index:04X}:{sub:02X} = {value}", lambda: setattr(od, "raw", value))
+
+    def _read(self, drive: Drive, index: int, sub: int = 0) -> int:
+        od = drive.node.sdo[index] if not sub else drive.node.sdo[index][sub]
+        return self._sdo(drive, f"read of 0x{index:04X}:{sub:02X}", lambda: od.raw)
+
+    def _configure(self, drive: Drive) -> None:
+        node_id = drive.joint.node_id
+        for pdo, base, entries in ((drive.node.rpdo[1], cia402.RPDO1_BASE, (cia402.CONTROLWORD, cia402.TARGET_POSITION)),
+                                   (drive.node.tpdo[1], cia402.TPDO1_BASE, (cia402.STATUSWORD, cia402.POSITION_ACTUAL))):
+            pdo.clear()
+            for index in entries:
+                pdo.add_variable(index)
+            pdo.cob_id, pdo.trans_type, pdo.enabled = base + node_id, 1, True
+            self._sdo(drive, f"PDO mapping 0x{pdo.com_record.od.index:04X}", pdo.save)
+        self._write(drive, cia402.PRODUCER_HEARTBEAT, 0, max(1, int(round(self.heartbeat_period_s * 1e3))))
+        self._write(drive, cia402.MODES_OF_OPERATION, 0, cia402.MODE_CSP)
+        value, exponent = _interpolation_period(self.sample_time_s)
+        self._write(drive, cia402.INTERPOLATION_PERIOD, 1, value)
+        self._write(drive, cia402.INTERPOLATION_PERIOD, 2, exponent)
+        self._write(drive, cia402.FOLLOWING_ERROR_WINDOW, 0, drive.joint.following_error_window_counts)
+        mode = self._read(drive, cia402.MODES_DISPLAY)
+        if mode != cia402.MODE_CSP:
+            raise StartupError(f"CANopen start-up: {drive.name} shows mode {mode} in 0x6061 after 0x6060 = 8 "
+                               f"(cyclic synchronous position): the drive does not support it")
+        drive.needs_config = False
+
+    def _enable(self, drive: Drive, timeout_s: float) -> None:
+        actual = self._read(drive, cia402.POSITION_ACTUAL)
+        drive.actual_counts = drive.target_counts = actual
+        self._write(drive, cia402.TARGET_POSITION, 0, actual)
+        deadline = time.monotonic() + timeout_s
+        state = cia402.state_of(self._read(drive, cia402.STATUSWORD))
+        while state is not cia402.State.OPERATION_ENABLED:
+            word = cia402.TOWARDS_ENABLED.get(state)
+            if word is None or time.monotonic() > deadline:
+                why = "needs a fault reset (clarke reset-faults)" if state is cia402.State.FAULT else \
+                    f"did not reach operation enabled within {timeout_s:g} s"
+                raise StartupError(f"CANopen start-up: {drive.name} stayed in "
+                                   f"'{state.value if state else 'an undefined state'}': {why}")
+            self._write(drive, cia402.CONTROLWORD, 0, word)
+            time.sleep(0.002)
+            state = cia402.state_of(self._read(drive, cia402.STATUSWORD))
+        drive.quick_stop_due = False
+        drive.state = state
+
+    # ------------------------------------------------------------ recovery
+    def reset_faults(self, timeout_s: float = 3.0) -> dict:
+        """Fault-reset edge on faulted drives, re-configure rebooted ones, enable every drive."""
+        with self.lock:
+            faults = dict(self.faults)
+        for drive in self.drives.values():
+            if drive.needs_config:
+                self._configure(drive)
+                self.network.nmt.send_command(0x01)
+        stuck = [d for d in self.drives.values() if d.state in (cia402.State.FAULT, cia402.State.FAULT_REACTION_ACTIVE)
+                 or d.needs_config or d.state is None]
+        for drive in stuck:
+            self._write(drive, cia402.CONTROLWORD, 0, cia402.CW_DISABLE_VOLTAGE)
+            self._write(drive, cia402.CONTROLWORD, 0, cia402.CW_FAULT_RESET)
+        with self.lock:
+            self.faults.clear()
+        self._each(lambda d: self._enable(d, timeout_s))
+        self._count("events", "faults_reset")
+        return {"cleared": faults}
+
+    def status(self) -> list[str]:
+        """``fault:S<s>J<j>`` per faulted drive."""
+        with self.lock:
+            return [f"fault:{name}" for name in sorted(self.faults)]
+
+    def detail(self) -> dict:
+        """Per-drive state, faults with reasons, the latest EMCY frames, SYNC count."""
+        with self.lock:
+            return {"drives": {d.joint.name: d.state.value if d.state else None for d in self.drives.values()},
+                    "faults": dict(self.faults), "emcy": list(self.emcy), "sync_sent": self.sync_sent}
+
+
+def _interpolation_period(sample_time_s: float) -> tuple[int, int]:
+    """0x60C2: the sample time as value (u8) x 10^index (i8), e.g. 10 ms -> (10, -3)."""
+    for exponent in (-3, -4, -5, -6, -2, -1, 0):
+        value = sample_time_s / 10.0 ** exponent
+        if 1 <= round(value) <= 255 and abs(round(value) - value) < 1e-6 * max(1.0, value):
+            return int(round(value)), exponent
+    raise StartupError(f"the sample time {sample_time_s!r} s has no exact 0x60C2 form (value 1..255 x 10^index)")
