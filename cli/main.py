@@ -265,6 +265,17 @@ def cmd_goto(args) -> int:
     return 0 if reply.get("ok") else 1
 
 
+def cmd_reset_faults(args) -> int:
+    """``clarke reset-faults``: clear the CANopen drives' faults (fault-reset edge) and enable them again."""
+    from common.config import load_service_config
+    from services.goto import reset_faults
+
+    settings, robot = load_service_config(_settings_cli(args))
+    reply = reset_faults(robot, settings, timeout_s=args.timeout)
+    _out(json.dumps(reply, indent=2))
+    return 0 if reply.get("ok") else 1
+
+
 def cmd_bench_paths(args) -> int:
     """``clarke bench-paths``: latency per message over the deployment's paths."""
     from offline.bench_paths import format_rows, run
@@ -396,6 +407,12 @@ def _add_service_commands(sub) -> None:
     s.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the planner")
     _add_settings_flags(s)
     s.set_defaults(func=cmd_goto)
+
+    s = sub.add_parser("reset-faults", help="CANopen: clear the drives' faults and enable them again (the only way "
+                                            "back after a fault stopped the robot)")
+    s.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the bridge's answer")
+    _add_settings_flags(s)
+    s.set_defaults(func=cmd_reset_faults)
 
 
 def _add_tool_commands(sub) -> None:

@@ -93,7 +93,7 @@ ROLES: dict[str, Role] = {
 }
 
 #: The user a service runs as, where it differs from the service's name.
-SERVICE_ROLE = {"status": "viewer", "health": "viewer", "goto": "operator"}
+SERVICE_ROLE = {"status": "viewer", "health": "viewer", "goto": "operator", "reset-faults": "operator"}
 
 
 def role_of(service: str) -> str:

@@ -70,11 +70,8 @@ def goals_from_args(robot: RobotConfig, clarke, arc, bend, joints) -> dict[int, 
     return goals
 
 
-def goto(robot: RobotConfig, settings: Settings, clarke, arc, bend, joints, timeout_s: float = 2.0) -> dict:
-    """Send one request to the planner and return its reply (``ok``, ``duration``, ...)."""
-    goals = goals_from_args(robot, clarke, arc, bend, joints)
-    request = msgpack.packb({"v": 1, "goals": {str(s): g for s, g in goals.items()}}, use_bin_type=True)
-    key = keys.planner_request_key(robot.name)
+def ask(settings: Settings, robot: RobotConfig, key: str, payload: bytes, timeout_s: float) -> dict | None:
+    """One query as the operator: the first answer (a msgpack map), or None if nobody answered."""
     with open_session(settings, "operator", robot.name) as session:
         querier = session.declare_querier(key, timeout=timeout_s)
         try:
@@ -82,12 +79,32 @@ def goto(robot: RobotConfig, settings: Settings, clarke, arc, bend, joints, time
             deadline = time.monotonic() + timeout_s
             while not querier.matching_status.matching and time.monotonic() < deadline:
                 time.sleep(0.01)
-            for reply in querier.get(payload=request):
+            for reply in querier.get(payload=payload):
                 if reply.ok is not None:
-                    answer = msgpack.unpackb(reply.ok.payload.to_bytes(), raw=False)
-                    answer["goals"] = {str(s): g for s, g in goals.items()}
-                    return answer
+                    return msgpack.unpackb(reply.ok.payload.to_bytes(), raw=False)
         finally:
             querier.undeclare()
+    return None
+
+
+def goto(robot: RobotConfig, settings: Settings, clarke, arc, bend, joints, timeout_s: float = 2.0) -> dict:
+    """Send one request to the planner and return its reply (``ok``, ``duration``, ...)."""
+    goals = goals_from_args(robot, clarke, arc, bend, joints)
+    request = msgpack.packb({"v": 1, "goals": {str(s): g for s, g in goals.items()}}, use_bin_type=True)
+    key = keys.planner_request_key(robot.name)
+    answer = ask(settings, robot, key, request, timeout_s)
+    if answer is not None:
+        answer["goals"] = {str(s): g for s, g in goals.items()}
+        return answer
     return {"ok": False, "error": f"no planner answered on {key} within {timeout_s} s "
                                   f"(is `clarke run planner` running and connected to {list(settings.zenoh_connect)}?)"}
+
+
+def reset_faults(robot: RobotConfig, settings: Settings, timeout_s: float = 10.0) -> dict:
+    """Ask the CANopen bridge to clear its drives' faults and enable them again (clarke reset-faults)."""
+    key = keys.reset_faults_key(robot.name)
+    answer = ask(settings, robot, key, msgpack.packb({"v": 1}, use_bin_type=True), timeout_s)
+    if answer is not None:
+        return answer
+    return {"ok": False, "error": f"no bridge answered on {key} within {timeout_s} s (is the bridge running "
+                                  f"with bus_protocol = canopen and connected to {list(settings.zenoh_connect)}?)"}
