@@ -37,7 +37,7 @@ def cmd_demo(args) -> int:
 
     summary = run_demo(args.out, seed=args.seed, robot_file=args.robot, settle_s=args.settle,
                        can_interface=args.can_interface, can_channel=args.can_channel, progress=_out,
-                       hosts=args.hosts, security=args.security)
+                       hosts=args.hosts, security=args.security, bus_protocol=args.bus_protocol)
     if not summary["overall"]["all_within_limits"]:
         _out("FAILED: a segment exceeded v_max or a_max (see summary.json)")
         return 1
@@ -337,6 +337,8 @@ def _add_offline_commands(sub) -> None:
     s.add_argument("--can-interface", choices=("virtual", "socketcan"), default="virtual",
                    help="virtual: simulated bus inside the bridge; socketcan: actuator-sim process on --can-channel")
     s.add_argument("--can-channel", default="vcan0")
+    s.add_argument("--bus-protocol", dest="bus_protocol", choices=("clarke", "canopen"), default="clarke",
+                   help="clarke: the project's frames; canopen: CiA 402 drives (simulated; docs/canopen.md)")
     s.add_argument("--hosts", type=int, choices=(1, 3), default=1,
                    help="1: every process on loopback; 3: robot, ops and view hosts as network namespaces (root)")
     s.add_argument("--security", choices=("off", "on"), default="off",

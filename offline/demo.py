@@ -28,6 +28,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from common.config import Settings
+from common.drives import check_drives_fit
 from common.errors import ClarkeError
 from common.robot import load_robot
 from common.simulation import plan_demo_motion, simulate
@@ -73,11 +74,13 @@ def _check_choices(hosts: int, security: str) -> None:
         check_root("clarke demo --hosts 3")
 
 
-def _service_env(motion, seed: int, robot_file, can_interface: str, can_channel: str) -> dict:
+def _service_env(motion, seed: int, robot_file, can_interface: str, can_channel: str,
+                 bus_protocol: str = "clarke") -> dict:
     """The settings every process of the demo shares (its placement adds endpoints and security)."""
     env = dict(os.environ, CLARKE_STATS_PERIOD_S="0.5", PYTHONUNBUFFERED="1",
                CLARKE_SIM_START_CLARKE_M=",".join(repr(float(x)) for x in motion.starts.reshape(-1)),
-               CLARKE_PLANT_SEED=str(seed), CLARKE_CAN_INTERFACE=can_interface, CLARKE_CAN_CHANNEL=can_channel)
+               CLARKE_PLANT_SEED=str(seed), CLARKE_CAN_INTERFACE=can_interface, CLARKE_CAN_CHANNEL=can_channel,
+               CLARKE_BUS_PROTOCOL=bus_protocol)
     for name in list(env):
         if name.startswith(("CLARKE_ZENOH_", "CLARKE_SECURITY")):
             del env[name]   # the placement decides these
@@ -100,7 +103,7 @@ def _placement(net, security_dir, link_proxy: bool) -> tuple[Placement, str, lis
 
 
 def _start_system(procs: Procs, routers: list[str], recording: Path, bus_log: Path, can_interface: str,
-                  link_proxy: bool) -> list[str]:
+                  link_proxy: bool, bus_protocol: str = "clarke") -> list[str]:
     """Start routers, recorder, bridge (and actuator-sim), controller, trajectory, planner; the names to wait for."""
     if link_proxy:
         procs.start("link-proxy", argv=procs.placement.proxy_argv())
@@ -110,8 +113,9 @@ def _start_system(procs: Procs, routers: list[str], recording: Path, bus_log: Pa
     procs.start("recorder", CLARKE_RECORDER_PATH=str(recording))
     names = ["router", "recorder", "bridge", "controller", "trajectory", "planner"]
     if can_interface == "socketcan":
-        procs.start("actuator-sim")
-        names.append("actuator-sim")
+        sim = "drive-sim" if bus_protocol == "canopen" else "actuator-sim"
+        procs.start(sim)
+        names.append(sim)
     procs.start("bridge", CLARKE_BUS_LOG=str(bus_log))
     for name in ("controller", "trajectory", "planner"):
         procs.start(name)
@@ -156,37 +160,44 @@ def _write_outputs(out: Path, robot, motion, seed: int, mode: str, settle_s: flo
 def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_file: str | None = None,
              settle_s: float = 2.0, can_interface: str = "virtual", can_channel: str = "vcan0",
              progress=print, hosts: int = 1, security: str = "off", link_proxy: bool = False,
-             during_motion=None) -> dict:
+             during_motion=None, bus_protocol: str = "clarke") -> dict:
     """Run the demo; returns its summary (also written to ``summary.json``).
 
     ``link_proxy`` (3 hosts): the routers' link passes a delay proxy on ``ops``
     (:mod:`offline.delay_proxy`). ``during_motion(run)`` is called once the goals are sent, with
     ``run`` holding ``net``, ``procs``, ``placement``, ``duration`` and ``progress``: the
     multi-host tests inject their faults there. The summary's ``services`` holds every
-    service's last stats (``clarke status --json``).
+    service's last stats (``clarke status --json``). ``bus_protocol = "canopen"``: the bridge
+    drives simulated CiA 402 drives (docs/canopen.md), embedded or as ``drive-sim`` on SocketCAN.
     """
     _check_choices(hosts, security)
+    if bus_protocol not in ("clarke", "canopen"):
+        raise ClarkeError(f"--bus-protocol must be clarke or canopen, got {bus_protocol!r}")
     robot = load_robot(robot_file)
-    check_robot_fits_protocol(robot)   # before any process starts: the bridge would refuse it
+    # Before any process starts: the bridge would refuse it.
+    if bus_protocol == "canopen":
+        check_drives_fit(robot)
+    else:
+        check_robot_fits_protocol(robot)
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
     mode = mode or robot.framework.trajectory_mode
     if mode != robot.framework.trajectory_mode:
         raise ValueError("the networked demo uses the robot file's trajectory_mode; pass a robot file to change it")
     motion = plan_demo_motion(robot, seed, mode)
-    env = _service_env(motion, seed, robot_file, can_interface, can_channel)
+    env = _service_env(motion, seed, robot_file, can_interface, can_channel, bus_protocol)
     recording, bus_log = out / "recording.mcap", out / "bus.log"
     with contextlib.ExitStack() as stack:
         net = stack.enter_context(Hosts(("robot", "ops", "view"))) if hosts == 3 else None
         security_dir = prepare_security(out / "security", net) if security == "on" else None
         placement, where, routers = _placement(net, security_dir, link_proxy)
         progress(f"clarke demo: robot {robot.name!r}, {len(robot.segments)} segments, seed {seed}, mode {mode}, "
-                 f"{where}, security {security}, "
+                 f"{where}, security {security}, {bus_protocol} protocol, "
                  f"CAN {can_interface}:{can_channel if can_interface == 'socketcan' else 'in-process'}")
         procs = Procs(env, out, progress, placement)
         t_start = time.monotonic()
         try:
-            names = _start_system(procs, routers, recording, bus_log, can_interface, link_proxy)
+            names = _start_system(procs, routers, recording, bus_log, can_interface, link_proxy, bus_protocol)
             progress("started " + ", ".join(p for p, _ in procs.procs) + "; waiting until all are live")
             tools = env if (net is not None or security_dir is not None) else None
             settings = replace(Settings(), zenoh_connect=(placement.endpoint,))
@@ -210,4 +221,4 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
             took = procs.stop_all()
     progress("stopped every service: " + ", ".join(f"{n} {t:.2f} s" for n, t in took.items()))
     return _write_outputs(out, robot, motion, seed, mode, settle_s, recording, bus_log,
-                          {"hosts": hosts, "security": security}, report, progress)
+                          {"hosts": hosts, "security": security, "bus_protocol": bus_protocol}, report, progress)

@@ -148,7 +148,7 @@ class HostsPlacement(Placement):
     no router and connects to ``ops``'s.
     """
 
-    HOST = {"router-robot": "robot", "bridge": "robot", "controller": "robot", "actuator-sim": "robot",
+    HOST = {"router-robot": "robot", "bridge": "robot", "controller": "robot", "actuator-sim": "robot", "drive-sim": "robot",
             "router-ops": "ops", "planner": "ops", "trajectory": "ops", "recorder": "ops", "operator": "ops",
             "viewer": "view", "link-proxy": "ops"}
     LOCAL = "tcp/127.0.0.1:7447"
