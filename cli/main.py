@@ -285,6 +285,20 @@ def cmd_bench_paths(args) -> int:
     return 0
 
 
+def cmd_busload(args) -> int:
+    """``clarke busload``: worst-case CAN bus load (docs/can-protocol.md; --canopen: docs/canopen.md)."""
+    from robot_bridge.tools import busload
+
+    argv = ["--canopen"] if args.canopen else []
+    if args.drives is not None:
+        argv += ["--drives", str(args.drives)]
+    for rate in args.rate_hz or ():
+        argv += ["--rate-hz", repr(rate)]
+    if args.canopen:
+        argv += ["--bitrate", repr(args.bitrate), "--heartbeat-period-s", repr(args.heartbeat_period_s)]
+    return busload.main(argv)
+
+
 def cmd_certs(args) -> int:
     """``clarke certs``: a CA, host certificates and per-role credentials (or print the access control)."""
     from common.security import ROLES, acl
@@ -425,6 +439,16 @@ def _add_tool_commands(sub) -> None:
     s.add_argument("--robot-id", type=int, default=None, help="29-bit ids carrying this robot id (0..255)")
     s.add_argument("--out", default=None, help="file to write (default stdout)")
     s.set_defaults(func=cmd_dbc)
+
+    s = sub.add_parser("busload", help="worst-case CAN bus load: the project's protocol, or CANopen CiA 402 (--canopen)")
+    s.add_argument("--canopen", action="store_true", help="SYNC + RPDO1 + TPDO1 per drive and cycle, plus heartbeats")
+    s.add_argument("--drives", type=int, default=None, help="with --canopen: drives on one bus (1..127)")
+    s.add_argument("--rate-hz", dest="rate_hz", type=float, action="append", default=None,
+                   help="with --drives: cycle rate [Hz], repeatable (default 100 and 1000)")
+    s.add_argument("--bitrate", type=float, default=1_000_000, help="with --canopen: bit rate [bit/s]")
+    s.add_argument("--heartbeat-period-s", dest="heartbeat_period_s", type=float, default=0.1,
+                   help="with --canopen: each drive's heartbeat period [s] (0: off)")
+    s.set_defaults(func=cmd_busload)
 
     s = sub.add_parser("certs", help="a CA, host certificates and per-role credentials for the security profile")
     s.add_argument("--out", help="folder to write (created, mode 0700)")

@@ -1,7 +1,9 @@
 """Worst-case CAN bus load of a robot's traffic (commands, feedback, heartbeats).
 
 Pure arithmetic on frame lengths; the figures of ``docs/can-protocol.md`` come from
-:func:`load_table_markdown`.
+:func:`load_table_markdown`, those of ``docs/canopen.md`` (CANopen CiA 402: SYNC, PDOs,
+heartbeats) from :func:`canopen_load_table_markdown`. ``python -m robot_bridge.tools.busload
+[--canopen]`` prints either table (:func:`main`).
 
 Classic CAN, worst-case bit stuffing (Davis, Burns, Bril, Lukkien, "Controller Area Network
 (CAN) schedulability analysis: refuted, revisited and revised", Real-Time Systems 35(3):239-272,
@@ -36,7 +38,9 @@ from ..can_ids import FD_LENGTHS, check_robot_fits
 from ..frames import command_lengths
 
 __all__ = ["classic_frame_bits", "fd_frame_bits", "frame_time_s", "BusLoad", "bus_load", "max_rate_hz",
-           "load_table_markdown", "KINDS", "FEEDBACK_LENGTH", "HEARTBEAT_LENGTH"]
+           "load_table_markdown", "KINDS", "FEEDBACK_LENGTH", "HEARTBEAT_LENGTH",
+           "CANOPEN_KINDS", "CANOPEN_LENGTHS", "canopen_load", "canopen_max_rate_hz", "canopen_max_drives",
+           "canopen_load_table_markdown", "main"]
 
 KINDS = ("command", "feedback", "heartbeat")
 FEEDBACK_LENGTH = 4
@@ -278,5 +282,156 @@ def load_table_markdown(robot: RobotConfig | None = None) -> str:
     return "\n".join(rows) + "\n"
 
 
-if __name__ == "__main__":  # pragma: no cover - prints the doc table
-    print(load_table_markdown(), end="")
+# --- CANopen (CiA 301 / 402, cyclic synchronous position; docs/canopen.md) ----------------------
+
+#: Kinds of the cyclic CANopen traffic, in the order they are listed.
+CANOPEN_KINDS = ("sync", "rpdo", "tpdo", "heartbeat")
+#: Data bytes per frame: SYNC without counter (0x1019 = 0); RPDO1 = controlword u16 + target
+#: position i32; TPDO1 = statusword u16 + position actual i32; heartbeat = the NMT state byte.
+CANOPEN_LENGTHS = {"sync": 0, "rpdo": 6, "tpdo": 6, "heartbeat": 1}
+_MAX_NODES = 127                                 # CiA 301 node ids 1..127
+
+
+def _drives(drives) -> int:
+    if isinstance(drives, bool) or not isinstance(drives, int) or not 1 <= drives <= _MAX_NODES:
+        raise ValidationError(f"drives must be an integer in 1..{_MAX_NODES} (CANopen node ids), got {drives!r}")
+    return drives
+
+
+def canopen_load(drives: int, rate_hz: float, bitrate: float = 1_000_000,
+                 heartbeat_period_s: float = 0.1) -> dict:
+    """Worst-case load of a CANopen bus of ``drives`` CiA 402 drives in cyclic synchronous position.
+
+    Per cycle (at ``rate_hz``): one SYNC (COB-ID 0x080, 0 bytes), one RPDO1 and one TPDO1 per
+    drive (6 bytes each); besides, one heartbeat (1 byte) per drive every ``heartbeat_period_s``
+    (0: heartbeats off, as 0x1017 = 0). Classic CAN, standard ids, worst-case stuffing
+    (:func:`classic_frame_bits`: 55, 115, 115 and 65 bits)::
+
+        U = f (C_sync + N (C_rpdo + C_tpdo)) / B + N C_hb / (T_hb B)
+
+    SDO, NMT and EMCY frames (start-up, faults) and error frames are not counted.
+
+    Returns
+    -------
+    dict
+        ``frame_bits`` (kind -> worst-case bits of one frame), ``bits_per_cycle`` (SYNC + all
+        PDOs of one cycle, heartbeats not included), ``cycle_time_us`` (their bus time per
+        cycle [µs]), ``frames_per_s`` and ``bits_per_s`` (kind -> rate, heartbeats included),
+        ``total_frames_per_s``, ``total_bits_per_s``, ``load`` (fraction of the bus time, worst
+        case; > 1 does not fit) and the inputs ``drives``, ``rate_hz``, ``bitrate``,
+        ``heartbeat_period_s``.
+    """
+    drives = _drives(drives)
+    rate_hz = _rate("rate_hz", rate_hz)
+    bitrate = _rate("bitrate", bitrate)
+    heartbeat_period_s = _rate("heartbeat_period_s", heartbeat_period_s, allow_zero=True)
+    bits = {kind: classic_frame_bits(length) for kind, length in CANOPEN_LENGTHS.items()}
+    heartbeat_hz = 0.0 if heartbeat_period_s == 0 else 1.0 / heartbeat_period_s
+    frames = {"sync": rate_hz, "rpdo": drives * rate_hz, "tpdo": drives * rate_hz,
+              "heartbeat": drives * heartbeat_hz}
+    bits_per_s = {kind: frames[kind] * bits[kind] for kind in CANOPEN_KINDS}
+    per_cycle = bits["sync"] + drives * (bits["rpdo"] + bits["tpdo"])
+    total = sum(bits_per_s.values())
+    return {"drives": drives, "rate_hz": rate_hz, "bitrate": bitrate, "heartbeat_period_s": heartbeat_period_s,
+            "frame_bits": bits, "bits_per_cycle": per_cycle, "cycle_time_us": per_cycle / bitrate * 1e6,
+            "frames_per_s": frames, "bits_per_s": bits_per_s, "total_frames_per_s": sum(frames.values()),
+            "total_bits_per_s": total, "load": total / bitrate}
+
+
+def canopen_max_rate_hz(drives: int, bitrate: float = 1_000_000, heartbeat_period_s: float = 0.1,
+                        utilisation: float = 1.0) -> float:
+    """The highest cycle rate [Hz] at which ``drives`` drives load the bus at most ``utilisation``.
+
+    The load is affine in the rate, so :math:`f_\\max = (U B - N C_{hb}/T_{hb}) / C_\\mathrm{cycle}`
+    (0 when the heartbeats alone exceed ``utilisation``).
+    """
+    utilisation = _rate("utilisation", utilisation)
+    one = canopen_load(drives, 1.0, bitrate, heartbeat_period_s)
+    spare = utilisation * one["bitrate"] - one["bits_per_s"]["heartbeat"]
+    return max(0.0, spare / one["bits_per_cycle"])
+
+
+def canopen_max_drives(rate_hz: float, bitrate: float = 1_000_000, heartbeat_period_s: float = 0.1,
+                       utilisation: float = 1.0) -> int:
+    """The most drives (0..127) one bus carries at ``rate_hz`` with a worst-case load <= ``utilisation``."""
+    utilisation = _rate("utilisation", utilisation)
+    best = 0
+    for n in range(1, _MAX_NODES + 1):
+        if canopen_load(n, rate_hz, bitrate, heartbeat_period_s)["load"] > utilisation:
+            break
+        best = n
+    return best
+
+
+#: (label, drives per bus, rate [Hz]) of the table in docs/canopen.md.
+CANOPEN_SCENARIOS = (
+    ("4 x 5 drives, one bus", 20, 100.0),
+    ("4 x 5 drives, one bus", 20, 1000.0),
+    ("one bus per segment", 5, 1000.0),
+    ("one bus per segment", 5, 500.0),
+    ("4 drives", 4, 1000.0),
+)
+
+
+def canopen_load_table_markdown(scenarios=CANOPEN_SCENARIOS, bitrate: float = 1_000_000,
+                                heartbeat_period_s: float = 0.1) -> str:
+    """The CANopen bus-load table of ``docs/canopen.md``: classic CAN, worst-case stuffing.
+
+    ``scenarios``: (label, drives, rate [Hz]) rows. Columns: frames per second, kbit/s per
+    kind, bus time of one cycle's SYNC and PDOs, worst-case load, the highest rate for those
+    drives and the most drives at that rate, both at 100 % worst-case load.
+    """
+    rows = ["| bus | drives | rate | frames/s | SYNC kbit/s | RPDO kbit/s | TPDO kbit/s | heartbeat kbit/s | "
+            "total kbit/s | bus time per cycle | cycle period | worst-case load | max rate at 100 % | "
+            "max drives at 100 % |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for label, drives, rate in scenarios:
+        load = canopen_load(drives, rate, bitrate, heartbeat_period_s)
+        kbit = {kind: load["bits_per_s"][kind] / 1e3 for kind in CANOPEN_KINDS}
+        rows.append(
+            f"| {label} | {drives} | {rate:g} Hz | {load['total_frames_per_s']:.0f} | {kbit['sync']:.2f} | "
+            f"{kbit['rpdo']:.2f} | {kbit['tpdo']:.2f} | {kbit['heartbeat']:.2f} | "
+            f"{load['total_bits_per_s'] / 1e3:.2f} | {load['cycle_time_us']:.0f} us | {1e6 / rate:.0f} us | "
+            f"{100 * load['load']:.1f} % | {canopen_max_rate_hz(drives, bitrate, heartbeat_period_s):.0f} Hz | "
+            f"{canopen_max_drives(rate, bitrate, heartbeat_period_s)} |")
+    return "\n".join(rows) + "\n"
+
+
+def main(argv=None) -> int:
+    """``python -m robot_bridge.tools.busload``: the table of docs/can-protocol.md; with
+    ``--canopen``: the table of docs/canopen.md, or one bus of ``--drives N`` at ``--rate-hz``."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m robot_bridge.tools.busload",
+                                     description="worst-case CAN bus load (classic CAN: worst-case bit stuffing)")
+    parser.add_argument("--canopen", action="store_true",
+                        help="CANopen CiA 402 CSP traffic (SYNC, RPDO1, TPDO1, heartbeats) instead of the "
+                             "project's own protocol")
+    parser.add_argument("--drives", type=int, default=None, help="with --canopen: drives on the bus (1..127)")
+    parser.add_argument("--rate-hz", type=float, action="append", default=None,
+                        help="with --canopen --drives: cycle rate [Hz] (repeatable; default 100 and 1000)")
+    parser.add_argument("--bitrate", type=float, default=1_000_000, help="with --canopen: bit rate [bit/s]")
+    parser.add_argument("--heartbeat-period-s", type=float, default=0.1,
+                        help="with --canopen: producer heartbeat period of every drive [s] (0: off)")
+    args = parser.parse_args(argv)
+    if not args.canopen:
+        if args.drives is not None or args.rate_hz is not None:
+            parser.error("--drives and --rate-hz need --canopen")
+        print(load_table_markdown(), end="")
+        return 0
+    try:
+        if args.drives is None:
+            if args.rate_hz is not None:
+                parser.error("--rate-hz needs --drives")
+            scenarios = CANOPEN_SCENARIOS
+        else:
+            rates = args.rate_hz or [100.0, 1000.0]
+            scenarios = tuple((f"{args.drives} drives", args.drives, rate) for rate in rates)
+        print(canopen_load_table_markdown(scenarios, args.bitrate, args.heartbeat_period_s), end="")
+    except ValidationError as exc:
+        parser.error(str(exc))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover - prints the doc tables
+    raise SystemExit(main())
