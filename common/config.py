@@ -84,6 +84,9 @@ class Settings:
     sim_start_clarke_m: tuple[float, ...] = ()  # simulated actuators start here: re, im per segment (default straight)
     # robot bridge and simulated actuator bus
     bus_protocol: str = "clarke"              # "clarke" (docs/can-protocol.md) or "canopen" (CiA 402, docs/canopen.md)
+    canopen_startup_timeout_s: float = 10.0   # CANopen: boot-ups, and each drive's way to operation enabled
+    canopen_sdo_timeout_s: float = 0.5        # CANopen: one SDO answer
+    sim_drive_faults: str = ""                # drive-sim: a fault request (JSON, as the faults queryable) at start
     can_interface: str = "virtual"            # "virtual" (in-process, simulated bus embedded) or "socketcan"
     can_channel: str = "vcan0"
     can_fd: bool = False
@@ -155,6 +158,8 @@ FLOAT_RANGES = {
     "sim_drop_prob": (0.0, 1.0, False),
     "sim_corrupt_prob": (0.0, 1.0, False),
     "sim_delay_s": (0.0, 1.0, False),
+    "canopen_startup_timeout_s": (0.0, 3600.0, True),
+    "canopen_sdo_timeout_s": (0.0, 60.0, True),
 }
 #: Ranges ``(low, high)`` of the integer settings (``None``: unbounded).
 INT_RANGES = {"planner_seed": (0, None), "plant_seed": (0, None), "encoder_n": (3, 256),

@@ -47,7 +47,8 @@ class CanopenBridge(Bridge):
         self.drive_of = {(d.segment, d.joint): d for d in self.drives}
         self.master = CanopenMaster(bus, self.drives, self.sample_time_s, settings.heartbeat_period_s,
                                     on_position=self._on_position, on_heartbeat=self._on_heartbeat,
-                                    on_fault=self._on_fault, stats=svc.stats)
+                                    on_fault=self._on_fault, stats=svc.stats,
+                                    sdo_timeout_s=settings.canopen_sdo_timeout_s)
         self._reported_silent: set[tuple[int, int]] = set()
 
     # -------------------------------------------------------------- hardware hooks
@@ -151,7 +152,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
             for th in threads:
                 th.start()
             try:
-                took = bridge.master.start()
+                took = bridge.master.start(settings.canopen_startup_timeout_s, settings.canopen_startup_timeout_s)
             except StartupError as exc:
                 svc.log.error("bridge: %s", exc)
                 return 1
