@@ -87,6 +87,22 @@ def _rate(st: dict, table: str) -> str:
     return " ".join(f"{k}:{v / period:.0f}/s" for k, v in sorted(counts.items()))
 
 
+def _drive_lines(canopen: dict | None) -> list[str]:
+    """The CANopen bridge's drives: states other than operation enabled, faults, the latest EMCY."""
+    if not canopen:
+        return []
+    drives = canopen.get("drives", {})
+    off = {name: state for name, state in drives.items() if state != "operation enabled"}
+    lines = [f"      drives {len(drives) - len(off)}/{len(drives)} operation enabled"
+             + (f"; others: {', '.join(f'{n} {s}' for n, s in sorted(off.items()))}" if off else "")]
+    if canopen.get("faults"):
+        lines.append("      faults " + ", ".join(f"{n} ({r})" for n, r in sorted(canopen["faults"].items()))
+                     + ": clarke reset-faults clears them")
+    for e in canopen.get("emcy", [])[-3:]:
+        lines.append(f"      EMCY {e['drive']} (node {e['node']}): {e['name']} code {e['code']} register {e['register']}")
+    return lines
+
+
 def format_status(report: dict) -> str:
     """The report of :func:`collect_status` as the table ``clarke status`` prints."""
     lines = [f"robot {report['robot']}: {len(report['services'])} live service instance(s)"]
@@ -100,6 +116,7 @@ def format_status(report: dict) -> str:
         lines.append(f"  {e['service']:<11} segments {e['segments']:<8} {e['instance']:<24} status {e['status']}")
         lines.append(f"      avg in {_rate(st, 'received')}  out {_rate(st, 'published')}  latency {lat_s}"
                      f"  rejected {rej or 0}")
+        lines += _drive_lines(st.get("detail", {}).get("canopen"))
     if report["by_segment"]:
         lines.append("per segment: " + "; ".join(
             f"{s}: {', '.join(sorted(v))}" for s, v in sorted(report["by_segment"].items(), key=lambda x: int(x[0]))))

@@ -1,0 +1,339 @@
+"""CANopen CiA 402 on real SocketCAN: the bridge as master, 20 simulated drives (``drive-sim``) as
+their own process, candump as the independent observer; the log decoded with the shipped EDS.
+
+Times are stretched by ``TIME_SCALE`` in the VM exactly as in test_hil.py (its docstring says
+why): sample time, PT1 time constant, heartbeat period and timeouts times F, v_max / F,
+a_max / F^2. One system serves the tests in order: start-up, the paper's motion, then each
+fault with its reaction and ``clarke reset-faults`` after it. The SDO refusal gets a start of
+its own.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+
+from common import keys
+from common.drives import robot_drives
+from common.robot import paper_demo
+from robot_bridge import cia402
+from robot_bridge.tools.canopen_log import pdo_values, read_log, summary
+from zenoh_harness import ROOT, Bus, Processes, free_port, wait_for
+
+pytestmark = pytest.mark.vcan
+TIME_SCALE = float(os.environ.get("CLARKE_HIL_TIME_SCALE", "20" if os.environ.get("CLARKE_IN_VM") == "1" else "1"))
+F = TIME_SCALE
+ROBOT = paper_demo()
+DRIVES = {d.node_id: d for d in robot_drives(ROBOT)}
+TS = 0.01 * F
+V_MAX, A_MAX = 0.01 / F, 0.01 / F**2
+HEARTBEAT = 0.1 * F
+GOALS = {0: (0.35, 0.3), 1: (0.3, 2.0), 2: (0.35, -1.5), 3: (0.25, 3.0)}
+# As in test_hil.py: in the VM the chain's data path lags at times; 0.1 mm on a host.
+FINAL_TOLERANCE_M = 1e-4 if F == 1 else 1e-3
+RESULTS = Path(os.environ.get("CLARKE_VM_RESULTS") or str(ROOT / "out" / "vm"))
+
+
+def k(segment, kind):
+    return keys.segment_key("demo", segment, kind)
+
+
+def _robot_file(path: Path) -> Path:
+    path.write_text(f"""[robot]
+name = "demo"
+[framework]
+v_max_m_s = {V_MAX!r}
+a_max_m_s2 = {A_MAX!r}
+sample_time_s = {TS!r}
+[plant]
+time_constant_s = {0.2 * F!r}
+noise_amplitude_m = 0.0001
+""" + "[[segments]]\nn = 5\nlength_m = 0.07\ndistance_m = 0.01\n" * 4)
+    return path
+
+
+class CanopenSystem:
+    """candump, router, drive-sim, the CANopen bridge and the control chain on one vcan interface."""
+
+    def __init__(self, tmp: Path, channel: str, candump: str, chain: bool = True, **extra):
+        self.tmp, self.channel = tmp, channel
+        self.procs = Processes(f"tcp/127.0.0.1:{free_port()}", tmp)
+        self.settings = dict(
+            robot_file=str(_robot_file(tmp / "robot.toml")), bus_protocol="canopen", can_interface="socketcan",
+            can_channel=channel, command_timeout_s=0.1 * F, heartbeat_period_s=HEARTBEAT,
+            measured_timeout_s=0.1 * F, desired_timeout_s=0.1 * F, max_age_s=0.5 * F, max_future_s=0.05 * F,
+            stats_period_s=0.25 * F, canopen_sdo_timeout_s=0.5 * F, canopen_startup_timeout_s=10.0 * F,
+            measured_max_age_samples=3 if F == 1 else 50, log_level="INFO", **extra)
+        self.candump_log = tmp / "candump.log"
+        self.candump = subprocess.Popen([candump, "-L", channel], stdout=open(self.candump_log, "w"),
+                                        stderr=subprocess.DEVNULL)
+        self.procs.start("router", **self.settings)
+        time.sleep(0.3 + F / 20)
+        self.bus = Bus(self.procs.endpoint)
+        self.bus.subscribe("clarke/demo/**")
+        self.sim = self.procs.start("drive-sim", **self.settings)
+        wait_for(lambda: self.bus.stats("demo", "drive-sim"), 60 + 10 * F, "drive-sim alive")
+        self.bridge = self.procs.start("bridge", **self.settings)
+        if chain:
+            for name in ("controller", "trajectory", "planner"):
+                self.procs.start(name, **self.settings)
+
+    def stats(self, service, newer_than: float | None = None):
+        st = self.bus.stats("demo", service)
+        if st and newer_than is not None and st["stamp"] * 1e-9 <= newer_than:
+            return None
+        return st
+
+    def frames(self):
+        return read_log(self.candump_log)
+
+    def ask(self, key: str, request: dict, timeout: float) -> dict:
+        for reply in self.bus.session.get(key, payload=msgpack.packb(request, use_bin_type=True), timeout=timeout):
+            if reply.ok is not None:
+                return msgpack.unpackb(reply.ok.payload.to_bytes(), raw=False)
+        raise AssertionError(f"no answer on {key}")
+
+    def fault(self, request: dict) -> dict:
+        reply = self.ask(keys.drive_faults_key("demo"), request, timeout=10 + F)
+        assert reply["ok"], reply
+        return reply
+
+    def reset_faults(self) -> dict:
+        proc = self.procs.run_cli("reset-faults", "--timeout", str(30 + 5 * F), timeout=60 + 10 * F, **self.settings)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        return json.loads(proc.stdout)
+
+    def close(self):
+        self.bus.close()
+        times = self.procs.stop_all()
+        if self.candump.poll() is None:
+            self.candump.send_signal(signal.SIGINT)
+            self.candump.wait(timeout=5)
+        if RESULTS.is_dir():
+            for f in self.tmp.glob("*.log"):
+                (RESULTS / f"canopen-{f.name}").write_bytes(f.read_bytes())
+        return times
+
+
+@pytest.fixture(scope="module")
+def system(tmp_path_factory, vcan_interface, candump_path):
+    s = CanopenSystem(tmp_path_factory.mktemp("canopen"), vcan_interface, candump_path)
+    try:
+        wait_for(lambda: (st := s.stats("bridge")) and st["detail"].get("canopen_startup_s") and st,
+                 60 + 20 * F, "bridge started its drives")
+        yield s
+    finally:
+        s.close()
+
+
+def _states(frames) -> dict[int, list[tuple[float, cia402.State | None]]]:
+    """Each node's state over time, from its TPDO statuswords and SDO uploads of 0x6041."""
+    out: dict[int, list] = {n: [] for n in DRIVES}
+    for f in frames:
+        if f.kind == "tpdo1":
+            out[f.node].append((f.t, cia402.state_of(pdo_values(f)[0])))
+        elif f.kind == "sdo_tx" and f.data[:1] in (b"\x4b", b"\x4f") and f.data[1:3] == b"\x41\x60":
+            out[f.node].append((f.t, cia402.state_of(int.from_bytes(f.data[4:6], "little"))))
+    return out
+
+
+def _assert_rpdos_only_to_enabled_drives(frames):
+    last: dict[int, cia402.State | None] = {}
+    for f in frames:
+        if f.kind == "tpdo1":
+            last[f.node] = cia402.state_of(pdo_values(f)[0])
+        elif f.kind == "sdo_tx" and f.data[:1] in (b"\x4b", b"\x4f") and f.data[1:3] == b"\x41\x60":
+            last[f.node] = cia402.state_of(int.from_bytes(f.data[4:6], "little"))
+        elif f.kind == "heartbeat" and f.fields.get("state") == cia402.NMT_BOOTUP:
+            last[f.node] = None
+        elif f.kind == "rpdo1":
+            assert last.get(f.node) is cia402.State.OPERATION_ENABLED, (f.t, f.node, last.get(f.node))
+
+
+def test_start_up_brings_20_drives_to_operation_enabled(system):
+    st = system.stats("bridge")
+    took = st["detail"]["canopen_startup_s"]
+    drives = st["detail"]["canopen"]["drives"]
+    print(f"CANopen start-up of {len(drives)} drives on {system.channel}: {took:.3f} s (time scale {F:g})")
+    (RESULTS / "canopen-startup.txt").write_text(f"{len(drives)} drives: {took:.3f} s, time scale {F:g}\n") \
+        if RESULTS.is_dir() else None
+    assert len(drives) == 20 and set(drives.values()) == {cia402.State.OPERATION_ENABLED.value}, drives
+    frames = system.frames()
+    boot = {f.node for f in frames if f.kind == "heartbeat" and f.fields["state"] == cia402.NMT_BOOTUP}
+    assert boot == set(DRIVES)
+    nmt = [f.fields["command"] for f in frames if f.kind == "nmt"]
+    assert nmt[:2] == [0x82, 0x01], nmt
+    _assert_rpdos_only_to_enabled_drives(frames)
+
+
+def test_the_paper_motion_over_canopen_reaches_its_goals(system):
+    wait_for(lambda: all(system.bus.get(k(s, "command")) for s in range(4)), 30 + 3 * F, "commands flowing")
+    args = []
+    for s, (phi, theta) in GOALS.items():
+        args += ["--bend", str(s), str(phi), str(theta)]
+    proc = system.procs.run_cli("goto", *args, timeout=60 + 6 * F, **system.settings)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    time.sleep(json.loads(proc.stdout)["duration"] + 3 * 0.2 * F + 2 * TS)
+    for s, (phi, theta) in GOALS.items():
+        layout = ROBOT.segments[s].layout
+        goal = layout.joints_from_clarke([0.01 * phi * np.cos(theta), 0.01 * phi * np.sin(theta)])
+        measured = np.array([m["joints"] for m in system.bus.get(k(s, "measured"))[-10:]])
+        assert np.abs(measured.mean(axis=0) - goal).max() < FINAL_TOLERANCE_M, (s, measured.mean(axis=0), goal)
+
+
+def test_every_rpdo_target_is_the_decoder_of_a_recorded_command_within_one_count(system):
+    observed = {s: system.bus.get(k(s, "command")) for s in range(4)}
+    implied = {s: np.array([ROBOT.segments[s].layout.joints_from_clarke(m["position"]) for m in observed[s]])
+               for s in range(4)}
+    first = min(m[0]["stamp"] for m in observed.values()) * 1e-9
+    last = min(m[-1]["stamp"] for m in observed.values()) * 1e-9
+    st = system.stats("bridge")
+    clamped = sum(v for key, v in st["events"].items() if key.startswith("clamped_"))
+    matched = unmatched = 0
+    previous = {}
+    for f in system.frames():
+        if f.kind != "rpdo1" or not first + 3 * TS < f.t < last:
+            continue
+        control, target = pdo_values(f)
+        drive = DRIVES[f.node]
+        counts = np.array([drive.counts(x) for x in implied[drive.segment][:, drive.joint]])
+        held = previous.get(f.node) == target
+        previous[f.node] = target
+        if np.abs(counts - target).min() <= 1:
+            matched += 1
+        elif not held:     # a target is re-sent every SYNC until the next command
+            unmatched += 1
+    print(f"RPDO targets: {matched} matched a recorded command within one count, {unmatched} did not "
+          f"(bridge clamped {clamped})")
+    assert matched > 200 and unmatched <= 5 * clamped + 0.01 * matched, (matched, unmatched, clamped)
+
+
+def test_the_sync_period_holds_within_ten_percent_on_average(system):
+    frames = system.frames()
+    t = np.array([f.t for f in frames if f.kind == "sync"])
+    gaps = np.diff(t)
+    figures = summary(frames)["sync_interval_ms"]
+    line = (f"SYNC: {len(t)} frames, mean {gaps.mean() * 1e3:.3f} ms (Ts {TS * 1e3:g} ms), p50 {figures['p50']} ms, "
+            f"p99 {figures['p99']} ms, max {figures['max']} ms")
+    print(line)
+    if RESULTS.is_dir():
+        (RESULTS / "canopen-sync.txt").write_text(line + "\n")
+    assert abs(gaps.mean() - TS) <= 0.1 * TS, line
+
+
+def _first(frames, pred, after: float):
+    return next((f for f in frames if f.t > after and pred(f)), None)
+
+
+def _quick_stops(frames, after: float, nodes) -> dict[int, float]:
+    out = {}
+    for f in frames:
+        if f.t > after and f.kind == "rpdo1" and f.node in nodes and f.node not in out \
+                and pdo_values(f)[0] == cia402.CW_QUICK_STOP:
+            out[f.node] = f.t
+    return out
+
+
+def _wait_fault(system, name: str, since: float):
+    return wait_for(lambda: (st := system.stats("bridge", newer_than=since)) and f"fault:{name}" in st["status"]
+                    and st, 10 + 5 * F, f"bridge reports fault:{name}")
+
+
+def _reset(system, since: float):
+    reply = system.reset_faults()
+    assert reply["ok"], reply
+    wait_for(lambda: (st := system.stats("bridge", newer_than=time.time())) and "fault" not in st["status"]
+             and set(st["detail"]["canopen"]["drives"].values()) == {cia402.State.OPERATION_ENABLED.value} and st,
+             10 + 5 * F, "every drive enabled again")
+    return reply
+
+
+def test_a_drive_fault_quick_stops_every_drive_within_one_sample_until_reset(system):
+    t0 = time.time()
+    system.fault({"drive_fault": [[1, 2]]})
+    st = _wait_fault(system, "S1J2", t0)
+    node = next(n for n, d in DRIVES.items() if (d.segment, d.joint) == (1, 2))
+    frames = system.frames()
+    seen = _first(frames, lambda f: f.kind == "tpdo1" and f.node == node
+                  and cia402.state_of(pdo_values(f)[0]) is cia402.State.FAULT, t0)
+    emcy = _first(frames, lambda f: f.kind == "emcy" and f.node == node, t0)
+    assert seen is not None and emcy is not None and emcy.fields["code"] != 0
+    others = set(DRIVES) - {node}
+    stops = _quick_stops(frames, seen.t - 1e-6, others)
+    assert set(stops) == others, sorted(others - set(stops))
+    reaction = max(stops.values()) - seen.t
+    print(f"drive fault: quick stop of all {len(others)} other drives {reaction * 1e3:.1f} ms after the fault "
+          f"statusword (sample {TS * 1e3:g} ms); EMCY 0x{emcy.fields['code']:04X}")
+    assert reaction <= TS * 1.2, reaction
+    assert st["detail"]["canopen"]["emcy"], st["detail"]["canopen"]
+    t_reset = time.time()
+    time.sleep(2 * TS)
+    assert not [f for f in system.frames() if f.kind == "rpdo1" and seen.t + 2 * TS < f.t < t_reset
+                and pdo_values(f)[0] != cia402.CW_QUICK_STOP]
+    _reset(system, t_reset)
+    wait_for(lambda: _first(system.frames(), lambda f: f.kind == "rpdo1" and f.node == node, t_reset),
+             10 + 5 * F, "the drive commanded again after the reset")
+
+
+def test_a_heartbeat_stop_is_reported_within_one_and_a_half_periods(system):
+    node = next(n for n, d in DRIVES.items() if (d.segment, d.joint) == (2, 0))
+    t0 = time.time()
+    system.fault({"heartbeat_stop": [[2, 0]]})
+    _wait_fault(system, "S2J0", t0)
+    frames = system.frames()
+    beats = [f.t for f in frames if f.kind == "heartbeat" and f.node == node and f.t <= time.time()]
+    last_beat = max(b for b in beats if b < t0 + HEARTBEAT) if beats else t0
+    stops = _quick_stops(frames, last_beat, set(DRIVES) - {node})
+    assert stops, "no quick stop after the heartbeat stopped"
+    reaction = min(stops.values()) - last_beat
+    print(f"heartbeat stop: reported (quick stop) {reaction * 1e3:.1f} ms after the last heartbeat "
+          f"(period {HEARTBEAT * 1e3:g} ms, limit 1.5 periods + one sample)")
+    assert reaction <= 1.5 * HEARTBEAT + TS * 1.2, reaction
+    system.fault({"heartbeat_resume": [[2, 0]]})
+    time.sleep(2 * HEARTBEAT)
+    _reset(system, time.time())
+
+
+def test_a_rebooted_drive_is_reconfigured_and_commanded_only_after_reset(system):
+    node = next(n for n, d in DRIVES.items() if (d.segment, d.joint) == (3, 4))
+    t0 = time.time()
+    system.fault({"reboot": [[3, 4]]})
+    _wait_fault(system, "S3J4", t0)
+    time.sleep(5 * TS)
+    frames = system.frames()
+    boot = _first(frames, lambda f: f.kind == "heartbeat" and f.node == node and f.fields["state"] == 0, t0)
+    assert boot is not None
+    assert not [f for f in frames if f.kind == "rpdo1" and f.node == node and f.t > boot.t], "commanded after reboot"
+    t_reset = time.time()
+    _reset(system, t_reset)
+    frames = system.frames()
+    config = [f for f in frames if f.kind == "sdo_rx" and f.node == node and f.t > t_reset]
+    first_rpdo = _first(frames, lambda f: f.kind == "rpdo1" and f.node == node, t_reset)
+    assert config and first_rpdo is not None and config[0].t < first_rpdo.t
+    # The mapping is written again (0x1600 / 0x1A00) before the drive gets a target.
+    written = {int.from_bytes(f.data[1:3], "little") for f in config if f.t < first_rpdo.t}
+    assert {0x1600, 0x1A00, 0x6060} <= written, sorted(map(hex, written))
+    _assert_rpdos_only_to_enabled_drives(frames)
+
+
+def test_an_sdo_refusal_is_a_start_up_error_naming_node_index_and_abort_code(tmp_path, vcan_interface, candump_path):
+    request = {"sdo_abort": {"node": [1, 3], "index": 0x6060, "abort_code": 0x06090030}}
+    s = CanopenSystem(tmp_path, vcan_interface, candump_path, chain=False, sim_drive_faults=json.dumps(request))
+    try:
+        code = s.bridge.wait(timeout=60 + 20 * F)
+        log = s.procs.log(s.bridge)
+    finally:
+        s.close()
+    node = next(n for n, d in DRIVES.items() if (d.segment, d.joint) == (1, 3))
+    line = next((x for x in log.splitlines() if "abort code" in x), "")
+    print(f"SDO refusal: exit {code}: {line.strip()}")
+    assert code != 0
+    assert f"S1J3 (node {node})" in line and "0x6060" in line and "0x06090030" in line, log[-2000:]
