@@ -298,6 +298,10 @@ class Bridge:
                 self.wake.wait(timeout)
                 self.wake.clear()
 
+    def monitor_now(self, t: float) -> float:
+        """The time at which the node monitor judges heartbeats (here: now)."""
+        return t
+
     def watchdog(self) -> None:
         """Hold segments without commands, let the monitor detect silent nodes; runs every sample."""
         t = time.monotonic()
@@ -315,7 +319,7 @@ class Bridge:
                                          s, self.settings.command_timeout_s * 1e3)
                 if self.limiter[s].last_clarke is not None:
                     seg.hold_pending = True
-            self.monitor.tick(t)
+            self.monitor.tick(self.monitor_now(t))
             status = []
             holding = [s for s in self.segments if self.seg[s].holding]
             if holding:

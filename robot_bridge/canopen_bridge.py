@@ -12,14 +12,16 @@ the hold, ``measured``), with the hardware side swapped behind its two hooks:
   the project's own frames.
 
 Faults stop the robot (Quick stop to every drive, status ``fault:S<s>J<j>``); commands are then
-declined (``declined.drive_fault``) until ``clarke reset-faults`` asks the queryable
+declined (event ``declined_drive_fault``) until ``clarke reset-faults`` asks the queryable
 ``clarke/<robot>/bridge/reset-faults``, after which commands resume rate-limited from the
 measured position.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
+import time
 
 import msgpack
 import numpy as np
@@ -50,12 +52,14 @@ class CanopenBridge(Bridge):
                                     on_fault=self._on_fault, stats=svc.stats,
                                     sdo_timeout_s=settings.canopen_sdo_timeout_s)
         self._reported_silent: set[tuple[int, int]] = set()
+        self._next_heartbeat_s = 0.0
+        self.rx_lag_s = 0.0
 
     # -------------------------------------------------------------- hardware hooks
     def write_targets(self, s: int, joint_targets: np.ndarray) -> bool:
         """Store segment ``s``'s targets as drive counts for the next cycle (not while faulted)."""
         if self.master.faults:
-            self.svc.stats.count("declined", "drive_fault")
+            self.svc.stats.count("events", "declined_drive_fault")
             return False
         try:
             counts = [self.drive_of[(s, j)].counts(float(rho)) for j, rho in enumerate(joint_targets)]
@@ -69,7 +73,14 @@ class CanopenBridge(Bridge):
 
     def on_frame(self, frame: Frame, rx_s: float) -> None:
         """Every received frame goes to the CANopen stack."""
+        self.rx_lag_s = max(0.0, time.time() - rx_s) if rx_s > 0 else 0.0
         self.master.notify(frame, rx_s)
+
+    def monitor_now(self, t: float) -> float:
+        """Heartbeats are judged at the bus time the receive thread has reached: a backlog of
+        frames (a busy machine) is not a silent drive. The allowance is at most one heartbeat
+        period, so a drive that is really gone is still reported within 2.5 periods."""
+        return t - min(self.rx_lag_s, self.settings.heartbeat_period_s)
 
     def _on_position(self, key: tuple[int, int], metres: float, rx_s: float) -> None:
         self.on_joint_feedback(key[0], key[1], metres, rx_s)
@@ -92,6 +103,12 @@ class CanopenBridge(Bridge):
             self.master.heartbeat_lost(key)
         self._reported_silent = set(self.monitor.silent)
         self.master.cycle()
+        now = time.monotonic()
+        if now >= self._next_heartbeat_s:
+            self.master.heartbeat()
+            self._next_heartbeat_s += self.settings.heartbeat_period_s
+            if self._next_heartbeat_s <= now:     # the first, or late by a period: from now on
+                self._next_heartbeat_s = now + self.settings.heartbeat_period_s
         faults = self.master.status()
         if faults:
             base = self.svc.stats.status
@@ -134,6 +151,8 @@ def serve_reset(svc: Service, robot: RobotConfig, bridge: CanopenBridge) -> None
 def main(robot: RobotConfig, settings: Settings) -> int:
     """Run the CANopen bridge for the segments of ``settings`` until stopped."""
     segments = settings.segment_indices(len(robot.segments))
+    if settings.log_level.upper() != "DEBUG":   # canopen logs every SDO and PDO mapping step at INFO
+        logging.getLogger("canopen").setLevel(logging.WARNING)
     with Service("bridge", robot, settings, segments) as svc:
         bus = open_bus(settings.can_interface, settings.can_channel)
         threads, sim, sim_bus = [], None, None

@@ -68,6 +68,13 @@ ABORT_CODES = {
 }
 
 
+#: The master's own node id: it produces a heartbeat that every drive consumes (0x1016), so a
+#: drive stops by itself when the bridge dies.
+MASTER_NODE_ID = 0x7F
+#: The drives' consumer timeout of the master's heartbeat, in heartbeat periods.
+MASTER_HEARTBEAT_TIMEOUT_PERIODS = 3
+
+
 def eds_path() -> str:
     """The shipped EDS of the simulated drive (``robot_bridge/data/clarke_drive.eds``)."""
     return str(resources.files("robot_bridge").joinpath("data/clarke_drive.eds"))
@@ -141,6 +148,9 @@ class CanopenMaster:
             node.emcy.add_callback(lambda e, d=drive: self._on_emcy(d, e))
             self.network.subscribe(cia402.HEARTBEAT_BASE + joint.node_id,
                                    lambda can_id, data, ts, d=drive: self._on_heartbeat(d, data))
+        if MASTER_NODE_ID in self.drives:
+            raise StartupError(f"node id {MASTER_NODE_ID} is the bridge's own (its heartbeat); give "
+                               f"{self.drives[MASTER_NODE_ID].name} another node id in [segments.drives]")
         self.faults: dict[str, str] = {}     # S<s>J<j> -> reason; non-empty: the robot is stopped
         self.emcy: list[dict] = []           # the latest EMCY frames, newest last
         self.started = False
@@ -214,6 +224,13 @@ class CanopenMaster:
             self.on_fault(drive.key, reason)
 
     # ------------------------------------------------------------ cyclic
+    def heartbeat(self) -> None:
+        """The master's heartbeat (0x700 + MASTER_NODE_ID, operational), once per heartbeat period."""
+        try:
+            self.network.send_message(cia402.HEARTBEAT_BASE + MASTER_NODE_ID, bytes([cia402.NMT_OPERATIONAL]))
+        except BusError:
+            pass
+
     def set_target(self, key: tuple[int, int], counts: int) -> None:
         """The target of a joint for the next cycle (counts, within int32 by JointDrive.counts)."""
         self._by_key[key].target_counts = counts
@@ -308,7 +325,12 @@ class CanopenMaster:
                 pdo.add_variable(index)
             pdo.cob_id, pdo.trans_type, pdo.enabled = base + node_id, 1, True
             self._sdo(drive, f"PDO mapping 0x{pdo.com_record.od.index:04X}", pdo.save)
-        self._write(drive, cia402.PRODUCER_HEARTBEAT, 0, max(1, int(round(self.heartbeat_period_s * 1e3))))
+        period_ms = max(1, int(round(self.heartbeat_period_s * 1e3)))
+        self._write(drive, cia402.PRODUCER_HEARTBEAT, 0, period_ms)
+        # Consumer heartbeat on the drive: the master's heartbeat, so the drive faults by itself
+        # (EMCY 0x8130) when the bridge is gone for MASTER_HEARTBEAT_TIMEOUT_PERIODS periods.
+        timeout_ms = min(0xFFFF, MASTER_HEARTBEAT_TIMEOUT_PERIODS * period_ms)
+        self._write(drive, cia402.CONSUMER_HEARTBEAT, 1, MASTER_NODE_ID << 16 | timeout_ms)
         self._write(drive, cia402.MODES_OF_OPERATION, 0, cia402.MODE_CSP)
         value, exponent = _interpolation_period(self.sample_time_s)
         self._write(drive, cia402.INTERPOLATION_PERIOD, 1, value)
