@@ -29,6 +29,8 @@ from .errors import ConfigError, ValidationError
 NODE_ID_RANGE = (1, 127)
 INT32_MIN, INT32_MAX = -(2 ** 31), 2 ** 31 - 1
 UINT32_MAX = 2 ** 32 - 1
+#: The bridge's own node id on the bus (its heartbeat, consumed by every drive).
+BRIDGE_NODE_ID = 127
 DEFAULT_COUNTS_PER_M = 1e6           # 1 µm per count, the resolution of the project's own frames
 DEFAULT_FOLLOWING_ERROR_WINDOW_M = 0.02
 DRIVE_KEYS = ("node_ids", "counts_per_m", "polarity", "offset_counts", "following_error_window_m")
@@ -179,6 +181,10 @@ def check_drives_fit(robot) -> list[JointDrive]:
     """The robot's drives, checked to represent its whole workspace: every joint's largest
     displacement ``d_j * phi_max`` (eq. (9)) in both directions within the int32 of 0x607A."""
     drives = robot_drives(robot)
+    for d in drives:
+        if d.node_id == BRIDGE_NODE_ID:
+            raise ConfigError(f"drive {d.name}: node id {BRIDGE_NODE_ID} is the bridge's own (its heartbeat, "
+                              f"docs/canopen.md); give the drive another id in [segments.drives] node_ids")
     phi_max = robot.framework.phi_max_rad
     for d in drives:
         reach = robot.segments[d.segment].distance_m[d.joint] * phi_max

@@ -78,9 +78,10 @@ class CanopenBridge(Bridge):
 
     def monitor_now(self, t: float) -> float:
         """Heartbeats are judged at the bus time the receive thread has reached: a backlog of
-        frames (a busy machine) is not a silent drive. The allowance is at most one heartbeat
-        period, so a drive that is really gone is still reported within 2.5 periods."""
-        return t - min(self.rx_lag_s, self.settings.heartbeat_period_s)
+        frames (a busy machine) is not a silent drive. The allowance is at most half a heartbeat
+        period: a drive that is really gone is reported 1.5 periods after its last heartbeat
+        when the receive thread is current, and at most 2 periods when it is behind."""
+        return t - min(self.rx_lag_s, 0.5 * self.settings.heartbeat_period_s)
 
     def _on_position(self, key: tuple[int, int], metres: float, rx_s: float) -> None:
         self.on_joint_feedback(key[0], key[1], metres, rx_s)
@@ -94,6 +95,15 @@ class CanopenBridge(Bridge):
             for seg in self.seg.values():
                 seg.recover_from_measured = True
                 seg.pending = None
+
+    def forget_startup_heartbeats(self) -> None:
+        """After start-up, heartbeats are judged afresh: heard during the SDO traffic of the
+        start-up (a receive backlog of hundreds of frames) they are not evidence of silence, so
+        every drive gets the start-up grace from the first tick (at least two heartbeat periods)."""
+        with self.lock:
+            for node in self.monitor.heartbeat_s:
+                self.monitor.heartbeat_s[node] = None
+            self.monitor.startup_grace_s = max(self.monitor.startup_grace_s, 2 * self.settings.heartbeat_period_s)
 
     # -------------------------------------------------------------- per sample
     def watchdog(self) -> None:
@@ -117,7 +127,7 @@ class CanopenBridge(Bridge):
 
     def reset_faults(self) -> dict:
         """``clarke reset-faults``: clear the drives' faults and enable them again."""
-        result = self.master.reset_faults()
+        result = self.master.reset_faults(self.settings.canopen_startup_timeout_s, self.monitor.silent_names())
         with self.lock:
             for seg in self.seg.values():
                 seg.recover_from_measured = True
@@ -176,6 +186,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
                 svc.log.error("bridge: %s", exc)
                 return 1
             svc.stats.detail.update(canopen_startup_s=round(took, 3))
+            bridge.forget_startup_heartbeats()
             svc.subscribe_segments("command", segments, on_message=bridge.on_command)
             serve_reset(svc, robot, bridge)
             svc.declare_alive()

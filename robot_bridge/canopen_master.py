@@ -38,6 +38,7 @@ step 5 for every drive.
 from __future__ import annotations
 
 import logging
+import struct
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -46,7 +47,7 @@ from importlib import resources
 import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
-from common.drives import JointDrive
+from common.drives import BRIDGE_NODE_ID, JointDrive
 from common.errors import ClarkeError
 
 from . import cia402
@@ -70,9 +71,14 @@ ABORT_CODES = {
 
 #: The master's own node id: it produces a heartbeat that every drive consumes (0x1016), so a
 #: drive stops by itself when the bridge dies.
-MASTER_NODE_ID = 0x7F
+MASTER_NODE_ID = BRIDGE_NODE_ID
 #: The drives' consumer timeout of the master's heartbeat, in heartbeat periods.
 MASTER_HEARTBEAT_TIMEOUT_PERIODS = 3
+
+
+#: RPDO1 (controlword u16, target position i32) and TPDO1 (statusword u16, position actual
+#: i32) as _configure maps them: little-endian, 6 bytes.
+PDO_LAYOUT = struct.Struct("<Hi")
 
 
 def eds_path() -> str:
@@ -105,11 +111,13 @@ class Drive:
 
     def __init__(self, joint: JointDrive, node: canopen.RemoteNode):
         self.joint, self.node = joint, node
-        self.state: cia402.State | None = None
+        self.state: cia402.State | None = None   # as its latest statusword (TPDO or SDO) says
+        self.nmt: int | None = None              # NMT state of its latest heartbeat
         self.actual_counts: int | None = None
         self.target_counts: int | None = None
-        self.quick_stop_due = False
+        self.enabled = False                # brought to operation enabled by the master, not stopped since
         self.needs_config = False           # rebooted: configure again before enabling
+        self.rpdo_cob_id = cia402.RPDO1_BASE + joint.node_id
 
     @property
     def key(self) -> tuple[int, int]:
@@ -144,7 +152,10 @@ class CanopenMaster:
             node.sdo.RESPONSE_TIMEOUT = sdo_timeout_s
             self.network.add_node(node)
             drive = self.drives[joint.node_id] = Drive(joint, node)
-            node.tpdo[1].add_callback(lambda m, d=drive: self._on_tpdo(d, m))
+            # TPDO1 straight from canopen's dispatch: the mapping is the one _configure writes
+            # (PDO_LAYOUT), so the payload unpacks with one precompiled struct.
+            self.network.subscribe(cia402.TPDO1_BASE + joint.node_id,
+                                   lambda can_id, data, ts, d=drive: self._on_tpdo(d, data, ts))
             node.emcy.add_callback(lambda e, d=drive: self._on_emcy(d, e))
             self.network.subscribe(cia402.HEARTBEAT_BASE + joint.node_id,
                                    lambda can_id, data, ts, d=drive: self._on_heartbeat(d, data))
@@ -154,6 +165,8 @@ class CanopenMaster:
         self.faults: dict[str, str] = {}     # S<s>J<j> -> reason; non-empty: the robot is stopped
         self.emcy: list[dict] = []           # the latest EMCY frames, newest last
         self.started = False
+        self.phase = "CANopen start-up"     # names what failed in errors
+        self.resetting = False              # reset_faults running: no RPDO
         self._boot_seen: set[int] = set()
         self.sync_sent = 0
 
@@ -173,6 +186,7 @@ class CanopenMaster:
     def _on_heartbeat(self, drive: Drive, data: bytes) -> None:
         if not data:
             return
+        drive.nmt = data[0]
         if data[0] == cia402.NMT_BOOTUP:
             self._boot_seen.add(drive.joint.node_id)
             if self.started:
@@ -181,20 +195,26 @@ class CanopenMaster:
                 drive.state = None
                 self._fault(drive, "reboot")
             return
+        if self.started and data[0] != cia402.NMT_OPERATIONAL:   # stopped or pre-operational: no PDOs
+            self._fault(drive, "nmt_state")
         self.on_heartbeat(drive.key, time.monotonic())
 
-    def _on_tpdo(self, drive: Drive, pdo_map) -> None:
-        statusword = pdo_map[cia402.STATUSWORD].raw
-        counts = pdo_map[cia402.POSITION_ACTUAL].raw
+    def _on_tpdo(self, drive: Drive, data, timestamp: float) -> None:
+        if len(data) != PDO_LAYOUT.size:
+            self._count("rejected", "tpdo_length")
+            return
+        statusword, counts = PDO_LAYOUT.unpack_from(data)
         state = cia402.state_of(statusword)
         drive.actual_counts = counts
-        before, drive.state = drive.state, state
-        if self.started and before is cia402.State.OPERATION_ENABLED:
+        drive.state = state
+        if self.started and drive.enabled:
             if statusword & cia402.SW_FOLLOWING_ERROR:
                 self._fault(drive, "following_error")
             elif state in (cia402.State.FAULT, cia402.State.FAULT_REACTION_ACTIVE):
                 self._fault(drive, "drive_fault")
-        self.on_position(drive.key, drive.joint.metres(counts), pdo_map.timestamp or time.time())
+            elif state is not cia402.State.OPERATION_ENABLED:   # left it without being told
+                self._fault(drive, "not_enabled")
+        self.on_position(drive.key, drive.joint.metres(counts), timestamp or time.time())
 
     def _on_emcy(self, drive: Drive, entry) -> None:
         self._count("events", "emcy")
@@ -215,9 +235,7 @@ class CanopenMaster:
         with self.lock:
             new = drive.joint.name not in self.faults
             self.faults.setdefault(drive.joint.name, reason)
-            for other in self.drives.values():
-                if other.state is cia402.State.OPERATION_ENABLED:
-                    other.quick_stop_due = True
+            drive.enabled = False         # the faulted drive itself gets nothing more
         if new:
             self._count("events", f"fault_{reason}")
             log.error("drive %s: %s: quick stop of every drive", drive.name, reason.replace("_", " "))
@@ -240,24 +258,24 @@ class CanopenMaster:
         return self.__dict__.setdefault("_key_index", {d.key: d for d in self.drives.values()})
 
     def cycle(self) -> None:
-        """RPDO1 to every drive in Operation enabled (Quick stop where due), then SYNC."""
+        """RPDO1 to every drive the master enabled and whose statusword shows Operation enabled;
+        while the robot is faulted, each of them gets Quick stop once (and nothing after), then SYNC."""
         faulted = bool(self.faults)
         for drive in self.drives.values():
-            if drive.state is not cia402.State.OPERATION_ENABLED or drive.target_counts is None:
+            if self.resetting:
+                break
+            if not drive.enabled or drive.state is not cia402.State.OPERATION_ENABLED or drive.target_counts is None:
                 continue
-            rpdo = drive.node.rpdo[1]
-            if drive.quick_stop_due or faulted:
-                drive.quick_stop_due = False
+            if faulted:
+                drive.enabled = False
                 if drive.actual_counts is not None:
                     drive.target_counts = drive.actual_counts
-                rpdo[cia402.CONTROLWORD].raw = cia402.CW_QUICK_STOP
-                drive.state = cia402.State.QUICK_STOP_ACTIVE   # until its statusword says otherwise
+                control = cia402.CW_QUICK_STOP
                 self._count("events", "quick_stop_sent")
             else:
-                rpdo[cia402.CONTROLWORD].raw = cia402.CW_ENABLE_OPERATION
-            rpdo[cia402.TARGET_POSITION].raw = drive.target_counts
+                control = cia402.CW_ENABLE_OPERATION
             try:
-                rpdo.transmit()
+                self.network.send_message(drive.rpdo_cob_id, PDO_LAYOUT.pack(control, drive.target_counts))
             except BusError:
                 return
         try:
@@ -296,17 +314,17 @@ class CanopenMaster:
         if errors:
             if isinstance(errors[0], StartupError):
                 raise errors[0]
-            raise StartupError(f"CANopen start-up: {errors[0]}") from errors[0]
+            raise StartupError(f"{self.phase}: {errors[0]}") from errors[0]
 
     def _sdo(self, drive: Drive, what: str, fn):
         try:
             return fn()
         except SdoAbortedError as exc:
             text = ABORT_CODES.get(exc.code, "abort")
-            raise StartupError(f"CANopen start-up: {drive.name}: SDO {what} refused with abort code "
+            raise StartupError(f"{self.phase}: {drive.name}: SDO {what} refused with abort code "
                                f"0x{exc.code:08X} ({text})") from None
         except SdoCommunicationError as exc:
-            raise StartupError(f"CANopen start-up: {drive.name}: SDO {what} got no answer ({exc})") from None
+            raise StartupError(f"{self.phase}: {drive.name}: SDO {what} got no answer ({exc})") from None
 
     def _write(self, drive: Drive, index: int, sub: int, value: int) -> None:
         od = drive.node.sdo[index] if not sub else drive.node.sdo[index][sub]
@@ -325,6 +343,8 @@ class CanopenMaster:
                 pdo.add_variable(index)
             pdo.cob_id, pdo.trans_type, pdo.enabled = base + node_id, 1, True
             self._sdo(drive, f"PDO mapping 0x{pdo.com_record.od.index:04X}", pdo.save)
+            if base == cia402.TPDO1_BASE:   # save() subscribed canopen's own decoder; ours is in __init__
+                self.network.unsubscribe(pdo.cob_id, pdo.on_message)
         period_ms = max(1, int(round(self.heartbeat_period_s * 1e3)))
         self._write(drive, cia402.PRODUCER_HEARTBEAT, 0, period_ms)
         # Consumer heartbeat on the drive: the master's heartbeat, so the drive faults by itself
@@ -338,46 +358,69 @@ class CanopenMaster:
         self._write(drive, cia402.FOLLOWING_ERROR_WINDOW, 0, drive.joint.following_error_window_counts)
         mode = self._read(drive, cia402.MODES_DISPLAY)
         if mode != cia402.MODE_CSP:
-            raise StartupError(f"CANopen start-up: {drive.name} shows mode {mode} in 0x6061 after 0x6060 = 8 "
+            raise StartupError(f"{self.phase}: {drive.name} shows mode {mode} in 0x6061 after 0x6060 = 8 "
                                f"(cyclic synchronous position): the drive does not support it")
         drive.needs_config = False
 
     def _enable(self, drive: Drive, timeout_s: float) -> None:
+        """To operation enabled by SDO, each step checked on the statusword; the target is the
+        actual position first. A drive in Fault gets one fault-reset edge (the start of the
+        bridge, or ``clarke reset-faults``, is the operator's decision to go on); Not ready to
+        switch on is waited for."""
         actual = self._read(drive, cia402.POSITION_ACTUAL)
         drive.actual_counts = drive.target_counts = actual
         self._write(drive, cia402.TARGET_POSITION, 0, actual)
         deadline = time.monotonic() + timeout_s
-        state = cia402.state_of(self._read(drive, cia402.STATUSWORD))
+        state, reset_sent = cia402.state_of(self._read(drive, cia402.STATUSWORD)), False
         while state is not cia402.State.OPERATION_ENABLED:
-            word = cia402.TOWARDS_ENABLED.get(state)
-            if word is None or time.monotonic() > deadline:
-                why = "needs a fault reset (clarke reset-faults)" if state is cia402.State.FAULT else \
-                    f"did not reach operation enabled within {timeout_s:g} s"
-                raise StartupError(f"CANopen start-up: {drive.name} stayed in "
-                                   f"'{state.value if state else 'an undefined state'}': {why}")
-            self._write(drive, cia402.CONTROLWORD, 0, word)
+            if time.monotonic() > deadline:
+                raise StartupError(f"{self.phase}: {drive.name} stayed in '{state.value if state else 'an undefined state'}'"
+                                   f": did not reach operation enabled within {timeout_s:g} s"
+                                   + (" (a fault reset did not clear its fault)" if reset_sent else ""))
+            if state is cia402.State.FAULT and not reset_sent:
+                log.warning("%s: %s is in fault: sending a fault reset", self.phase, drive.name)
+                self._count("events", "fault_reset_sent")
+                self._write(drive, cia402.CONTROLWORD, 0, cia402.CW_DISABLE_VOLTAGE)
+                self._write(drive, cia402.CONTROLWORD, 0, cia402.CW_FAULT_RESET)
+                reset_sent = True
+            elif state in cia402.TOWARDS_ENABLED:
+                self._write(drive, cia402.CONTROLWORD, 0, cia402.TOWARDS_ENABLED[state])
             time.sleep(0.002)
             state = cia402.state_of(self._read(drive, cia402.STATUSWORD))
-        drive.quick_stop_due = False
         drive.state = state
+        drive.enabled = True
 
     # ------------------------------------------------------------ recovery
-    def reset_faults(self, timeout_s: float = 3.0) -> dict:
-        """Fault-reset edge on faulted drives, re-configure rebooted ones, enable every drive."""
+    def reset_faults(self, timeout_s: float = 3.0, silent: list[str] = ()) -> dict:
+        """``clarke reset-faults``: re-configure rebooted drives, NMT start where needed, then
+        every drive to operation enabled (a fault-reset edge where it is in fault). While it runs
+        no RPDO is sent; only when every drive is enabled are the faults cleared. If a drive
+        fails, the faults stay (that drive's reason ``reset_failed``) and the others are quick-
+        stopped again. Refused while a drive is ``silent`` (names given by the bridge)."""
+        self.phase = "CANopen reset-faults"
+        if silent:
+            raise StartupError(f"{self.phase}: {', '.join(silent)} still without heartbeat; reset when it is back")
         with self.lock:
             faults = dict(self.faults)
-        for drive in self.drives.values():
-            if drive.needs_config:
-                self._configure(drive)
+        self.resetting = True
+        try:
+            for drive in self.drives.values():
+                if drive.needs_config:
+                    self._configure(drive)
+            if any(d.nmt != cia402.NMT_OPERATIONAL for d in self.drives.values()):
                 self.network.nmt.send_command(0x01)
-        stuck = [d for d in self.drives.values() if d.state in (cia402.State.FAULT, cia402.State.FAULT_REACTION_ACTIVE)
-                 or d.needs_config or d.state is None]
-        for drive in stuck:
-            self._write(drive, cia402.CONTROLWORD, 0, cia402.CW_DISABLE_VOLTAGE)
-            self._write(drive, cia402.CONTROLWORD, 0, cia402.CW_FAULT_RESET)
+            self._each(lambda d: self._enable(d, timeout_s))
+        except StartupError:
+            for drive in self.drives.values():
+                if not drive.enabled:
+                    with self.lock:
+                        self.faults.setdefault(drive.joint.name, "reset_failed")
+            raise
+        finally:
+            self.resetting = False
         with self.lock:
-            self.faults.clear()
-        self._each(lambda d: self._enable(d, timeout_s))
+            for name in faults:
+                self.faults.pop(name, None)
         self._count("events", "faults_reset")
         return {"cleared": faults}
 
