@@ -5,122 +5,25 @@ Times are stretched by ``TIME_SCALE`` in the VM exactly as in test_hil.py (its d
 why): sample time, PT1 time constant, heartbeat period and timeouts times F, v_max / F,
 a_max / F^2. One system serves the tests in order: start-up, the paper's motion, then each
 fault with its reaction and ``clarke reset-faults`` after it. The SDO refusal gets a start of
-its own.
+its own (test_canopen_startup_errors.py).
 """
 
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
 import time
-from pathlib import Path
 
-import msgpack
 import numpy as np
 import pytest
 
-from common import keys
-from common.drives import robot_drives
-from common.robot import paper_demo
 from robot_bridge import cia402
-from robot_bridge.tools.canopen_log import pdo_values, read_log, summary
-from zenoh_harness import ROOT, Bus, Processes, free_port, wait_for
+from robot_bridge.tools.canopen_log import pdo_values, summary
+from zenoh_harness import wait_for
+
+from canopen_system import (DRIVES, F, FINAL_TOLERANCE_M, GOALS, HEARTBEAT, RESULTS, ROBOT, TS, CanopenSystem,
+                            k)
 
 pytestmark = pytest.mark.vcan
-TIME_SCALE = float(os.environ.get("CLARKE_HIL_TIME_SCALE", "20" if os.environ.get("CLARKE_IN_VM") == "1" else "1"))
-F = TIME_SCALE
-ROBOT = paper_demo()
-DRIVES = {d.node_id: d for d in robot_drives(ROBOT)}
-TS = 0.01 * F
-V_MAX, A_MAX = 0.01 / F, 0.01 / F**2
-HEARTBEAT = 0.1 * F
-GOALS = {0: (0.35, 0.3), 1: (0.3, 2.0), 2: (0.35, -1.5), 3: (0.25, 3.0)}
-# As in test_hil.py: in the VM the chain's data path lags at times; 0.1 mm on a host.
-FINAL_TOLERANCE_M = 1e-4 if F == 1 else 1e-3
-RESULTS = Path(os.environ.get("CLARKE_VM_RESULTS") or str(ROOT / "out" / "vm"))
-
-
-def k(segment, kind):
-    return keys.segment_key("demo", segment, kind)
-
-
-def _robot_file(path: Path) -> Path:
-    path.write_text(f"""[robot]
-name = "demo"
-[framework]
-v_max_m_s = {V_MAX!r}
-a_max_m_s2 = {A_MAX!r}
-sample_time_s = {TS!r}
-[plant]
-time_constant_s = {0.2 * F!r}
-noise_amplitude_m = 0.0001
-""" + "[[segments]]\nn = 5\nlength_m = 0.07\ndistance_m = 0.01\n" * 4)
-    return path
-
-
-class CanopenSystem:
-    """candump, router, drive-sim, the CANopen bridge and the control chain on one vcan interface."""
-
-    def __init__(self, tmp: Path, channel: str, candump: str, chain: bool = True, **extra):
-        self.tmp, self.channel = tmp, channel
-        self.procs = Processes(f"tcp/127.0.0.1:{free_port()}", tmp)
-        self.settings = dict(
-            robot_file=str(_robot_file(tmp / "robot.toml")), bus_protocol="canopen", can_interface="socketcan",
-            can_channel=channel, command_timeout_s=0.1 * F, heartbeat_period_s=HEARTBEAT,
-            measured_timeout_s=0.1 * F, desired_timeout_s=0.1 * F, max_age_s=0.5 * F, max_future_s=0.05 * F,
-            stats_period_s=0.25 * F, canopen_sdo_timeout_s=0.5 * F, canopen_startup_timeout_s=10.0 * F,
-            measured_max_age_samples=3 if F == 1 else 50, log_level="INFO", **extra)
-        self.candump_log = tmp / "candump.log"
-        self.candump = subprocess.Popen([candump, "-L", channel], stdout=open(self.candump_log, "w"),
-                                        stderr=subprocess.DEVNULL)
-        self.procs.start("router", **self.settings)
-        time.sleep(0.3 + F / 20)
-        self.bus = Bus(self.procs.endpoint)
-        self.bus.subscribe("clarke/demo/**")
-        self.sim = self.procs.start("drive-sim", **self.settings)
-        wait_for(lambda: self.bus.stats("demo", "drive-sim"), 60 + 10 * F, "drive-sim alive")
-        self.bridge = self.procs.start("bridge", **self.settings)
-        if chain:
-            for name in ("controller", "trajectory", "planner"):
-                self.procs.start(name, **self.settings)
-
-    def stats(self, service, newer_than: float | None = None):
-        st = self.bus.stats("demo", service)
-        if st and newer_than is not None and st["stamp"] * 1e-9 <= newer_than:
-            return None
-        return st
-
-    def frames(self):
-        return read_log(self.candump_log)
-
-    def ask(self, key: str, request: dict, timeout: float) -> dict:
-        for reply in self.bus.session.get(key, payload=msgpack.packb(request, use_bin_type=True), timeout=timeout):
-            if reply.ok is not None:
-                return msgpack.unpackb(reply.ok.payload.to_bytes(), raw=False)
-        raise AssertionError(f"no answer on {key}")
-
-    def fault(self, request: dict) -> dict:
-        reply = self.ask(keys.drive_faults_key("demo"), request, timeout=10 + F)
-        assert reply["ok"], reply
-        return reply
-
-    def reset_faults(self) -> dict:
-        proc = self.procs.run_cli("reset-faults", "--timeout", str(30 + 5 * F), timeout=60 + 10 * F, **self.settings)
-        assert proc.returncode == 0, proc.stdout + proc.stderr
-        return json.loads(proc.stdout)
-
-    def close(self):
-        self.bus.close()
-        times = self.procs.stop_all()
-        if self.candump.poll() is None:
-            self.candump.send_signal(signal.SIGINT)
-            self.candump.wait(timeout=5)
-        if RESULTS.is_dir():
-            for f in self.tmp.glob("*.log"):
-                (RESULTS / f"canopen-{f.name}").write_bytes(f.read_bytes())
-        return times
 
 
 @pytest.fixture(scope="module")
@@ -130,6 +33,8 @@ def system(tmp_path_factory, vcan_interface, candump_path):
         wait_for(lambda: (st := s.stats("bridge")) and st["detail"].get("canopen_startup_s") and st,
                  60 + 20 * F, "bridge started its drives")
         yield s
+        st = s.stats("bridge")
+        print(f"bridge at the end: status {st['status']}, events {st['events']}")
     finally:
         s.close()
 
@@ -322,18 +227,3 @@ def test_a_rebooted_drive_is_reconfigured_and_commanded_only_after_reset(system)
     written = {int.from_bytes(f.data[1:3], "little") for f in config if f.t < first_rpdo.t}
     assert {0x1600, 0x1A00, 0x6060} <= written, sorted(map(hex, written))
     _assert_rpdos_only_to_enabled_drives(frames)
-
-
-def test_an_sdo_refusal_is_a_start_up_error_naming_node_index_and_abort_code(tmp_path, vcan_interface, candump_path):
-    request = {"sdo_abort": {"node": [1, 3], "index": 0x6060, "abort_code": 0x06090030}}
-    s = CanopenSystem(tmp_path, vcan_interface, candump_path, chain=False, sim_drive_faults=json.dumps(request))
-    try:
-        code = s.bridge.wait(timeout=60 + 20 * F)
-        log = s.procs.log(s.bridge)
-    finally:
-        s.close()
-    node = next(n for n, d in DRIVES.items() if (d.segment, d.joint) == (1, 3))
-    line = next((x for x in log.splitlines() if "abort code" in x), "")
-    print(f"SDO refusal: exit {code}: {line.strip()}")
-    assert code != 0
-    assert f"S1J3 (node {node})" in line and "0x6060" in line and "0x06090030" in line, log[-2000:]
