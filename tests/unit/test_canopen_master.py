@@ -1,0 +1,177 @@
+"""The CANopen master (robot_bridge/canopen_master.py) against the simulated drives, in-process on
+python-can's virtual bus: start-up errors, quick stop, reset, reboot. A third bus on the channel
+records every frame, as candump would."""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+
+import can
+import pytest
+
+from common.config import Settings
+from common.drives import robot_drives
+from common.robot import paper_demo
+from robot_bridge import cia402
+from robot_bridge.bus import open_bus
+from robot_bridge.canopen_master import PDO_LAYOUT, CanopenMaster, StartupError
+from robot_bridge.drive_sim import SimulatedDrives
+
+TIMEOUT_S = 10.0
+
+
+class Rig:
+    """Master (seam bus + receive thread), drives and an observer on one virtual channel."""
+
+    def __init__(self, robot, sim_robot=None, faults=None):
+        self.channel = f"master-{uuid.uuid4().hex}"
+        self.bus = open_bus("virtual", self.channel)
+        self.sim_bus = can.Bus(interface="virtual", channel=self.channel)
+        self.observer = can.Bus(interface="virtual", channel=self.channel)
+        self.sim = SimulatedDrives(sim_robot or robot, Settings(), self.sim_bus, faults=faults)
+        self.faults = []
+        self.master = CanopenMaster(self.bus, robot_drives(robot), 0.01, 0.1, sdo_timeout_s=2.0,
+                                    on_fault=lambda key, reason: self.faults.append((key, reason)))
+        self.stop = threading.Event()
+        self.rx = threading.Thread(target=self._receive, daemon=True)
+        self.rx.start()
+
+    def _receive(self):
+        while not self.stop.is_set():
+            got = self.bus.recv(0.05)
+            if got is not None:
+                self.master.notify(*got)
+
+    def cycles(self, until=lambda: False, seconds: float = TIMEOUT_S):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and not until():
+            self.master.cycle()
+            time.sleep(0.01)
+        return until()
+
+    def frames(self):
+        out = []
+        while (msg := self.observer.recv(0)) is not None:
+            out.append(msg)
+        return out
+
+    def close(self):
+        self.stop.set()
+        self.rx.join(TIMEOUT_S)
+        self.sim.close()
+        for b in (self.sim_bus, self.observer):
+            b.shutdown()
+        self.bus.close()
+
+
+@pytest.fixture
+def rig():
+    r = Rig(paper_demo(1))
+    yield r
+    r.close()
+
+
+def _node(rig, s, j):
+    return rig.master._by_key[(s, j)].joint.node_id
+
+
+def _rpdos(frames, node):
+    return [PDO_LAYOUT.unpack(bytes(m.data)) for m in frames if m.arbitration_id == cia402.RPDO1_BASE + node]
+
+
+def test_start_up_names_the_drives_that_never_booted():
+    r = Rig(paper_demo(2), sim_robot=paper_demo(1))
+    try:
+        with pytest.raises(StartupError, match=r"no boot-up message from S1J0 \(node 6\), .*S1J4 \(node 10\)"):
+            r.master.start(0.5, 1.0)
+    finally:
+        r.close()
+
+
+def test_an_sdo_refusal_names_node_object_and_abort_code():
+    r = Rig(paper_demo(1), faults={"sdo_abort": {"node": [0, 3], "index": 0x6060, "abort_code": 0x06090030}})
+    try:
+        with pytest.raises(StartupError, match=r"S0J3 \(node 4\): SDO write of 0x6060:00 = 8 refused with abort "
+                                               r"code 0x06090030 \(value range exceeded\)"):
+            r.master.start(TIMEOUT_S, TIMEOUT_S)
+    finally:
+        r.close()
+
+
+def test_a_fault_quick_stops_every_drive_once_and_nothing_follows(rig):
+    rig.master.start(TIMEOUT_S, TIMEOUT_S)
+    rig.cycles(seconds=0.1)
+    rig.frames()
+    rig.sim.set_faults(drive_fault=[[0, 1]])
+    assert rig.cycles(lambda: rig.master.status())
+    rig.cycles(seconds=0.2)
+    frames = rig.frames()
+    assert rig.master.status() == ["fault:S0J1"] and rig.faults == [((0, 1), "drive_fault")]
+    for j in range(5):
+        words = [w for w, _ in _rpdos(frames, _node(rig, 0, j))]
+        if j == 1:
+            assert cia402.CW_QUICK_STOP not in words    # the faulted drive: nothing more
+        else:
+            assert words.count(cia402.CW_QUICK_STOP) == 1, (j, words)
+            assert words[words.index(cia402.CW_QUICK_STOP) + 1:] == [], (j, words)
+    assert {d.state for d in rig.master.drives.values()} <= {cia402.State.QUICK_STOP_ACTIVE, cia402.State.FAULT}
+
+
+def test_reset_faults_enables_every_drive_and_targets_flow_again(rig):
+    rig.master.start(TIMEOUT_S, TIMEOUT_S)
+    rig.sim.set_faults(drive_fault=[[0, 1]])
+    assert rig.cycles(lambda: rig.master.status())
+    rig.cycles(seconds=0.1)
+    reply = rig.master.reset_faults(TIMEOUT_S)
+    assert reply == {"cleared": {"S0J1": "drive_fault"}} and rig.master.status() == []
+    rig.frames()
+    rig.cycles(seconds=0.1)
+    frames = rig.frames()
+    for j in range(5):
+        assert _rpdos(frames, _node(rig, 0, j))[-1][0] == cia402.CW_ENABLE_OPERATION
+
+
+def test_reset_is_refused_while_a_drive_is_silent(rig):
+    rig.master.start(TIMEOUT_S, TIMEOUT_S)
+    with pytest.raises(StartupError, match="S0J2 still without heartbeat"):
+        rig.master.reset_faults(TIMEOUT_S, silent=["S0J2"])
+
+
+def test_a_failed_reset_keeps_the_robot_stopped(rig):
+    rig.master.start(TIMEOUT_S, TIMEOUT_S)
+    rig.sim.set_faults(drive_fault=[[0, 1]])
+    assert rig.cycles(lambda: rig.master.status())
+    rig.cycles(seconds=0.1)
+    rig.sim.set_faults(sdo_abort={"node": [0, 1], "index": 0x6064, "abort_code": 0x08000022})
+    with pytest.raises(StartupError, match=r"reset-faults: S0J1 \(node 2\).*0x08000022"):
+        rig.master.reset_faults(TIMEOUT_S)
+    assert "fault:S0J1" in rig.master.status()
+    rig.frames()
+    rig.cycles(seconds=0.2)
+    frames = rig.frames()
+    for j in (0, 2, 3, 4):   # enabled by the reset, stopped again at once
+        words = [w for w, _ in _rpdos(frames, _node(rig, 0, j))]
+        assert words[:1] == [cia402.CW_QUICK_STOP] and len(words) == 1, (j, words)
+
+
+def test_a_reboot_is_a_fault_and_the_reset_configures_the_drive_again(rig):
+    rig.master.start(TIMEOUT_S, TIMEOUT_S)
+    rig.cycles(seconds=0.1)
+    rig.frames()
+    node = _node(rig, 0, 3)
+    rig.sim.set_faults(reboot=[[0, 3]])
+    assert rig.cycles(lambda: rig.master.status())
+    assert rig.faults[0] == ((0, 3), "reboot") and rig.master._by_key[(0, 3)].needs_config
+    rig.cycles(seconds=0.2)
+    frames = rig.frames()
+    boot = next(i for i, m in enumerate(frames) if m.arbitration_id == cia402.HEARTBEAT_BASE + node and m.data[0] == 0)
+    # After its boot-up message the drive gets nothing until the reset (one RPDO may be in flight).
+    assert len(_rpdos(frames[boot:], node)) <= 1
+    rig.master.reset_faults(TIMEOUT_S)
+    sdo = [m for m in rig.frames() if m.arbitration_id == cia402.SDO_RX_BASE + _node(rig, 0, 3)]
+    written = {int.from_bytes(bytes(m.data[1:3]), "little") for m in sdo}
+    assert {0x1400, 0x1600, 0x1800, 0x1A00, 0x1016, 0x1017, 0x6060, 0x60C2, 0x6065} <= written
+    assert not rig.master._by_key[(0, 3)].needs_config
+    assert rig.cycles(lambda: set(rig.master.detail()["drives"].values()) == {cia402.State.OPERATION_ENABLED.value})
