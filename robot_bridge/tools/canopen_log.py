@@ -15,6 +15,7 @@ Used by the tests and by anyone checking a bus log of a CANopen demo::
 
 from __future__ import annotations
 
+import struct
 from collections import Counter
 from dataclasses import dataclass, field
 
@@ -51,21 +52,24 @@ def classify(can_id: int) -> tuple[str, int]:
 
 
 class _Decoder:
-    """PDO and heartbeat decoding with the EDS's object dictionary (one per node, cached)."""
+    """PDO decoding with the EDS's object dictionary: each mapped object's name and data type
+    (its ``struct`` format) taken from the OD once, then one precompiled struct per PDO."""
 
     def __init__(self, eds: str):
-        self.eds, self.od = eds, {}
-
-    def variables(self, node: int, kind: str):
-        if node not in self.od:
-            self.od[node] = canopen.import_od(self.eds, node)
-        return [self.od[node][index] for index in _PDO_FIELDS[kind]]
+        od = canopen.import_od(eds, 1)     # data types and names do not depend on the node id
+        self.pdo = {}
+        for kind, indices in _PDO_FIELDS.items():
+            variables = [od[index] for index in indices]
+            fmt = "<" + "".join(type(v).STRUCT_TYPES[v.data_type].format.lstrip("<") for v in variables)
+            self.pdo[kind] = (struct.Struct(fmt), [v.name for v in variables], indices)
 
     def fields(self, kind: str, node: int, data: bytes) -> dict:
-        if kind in _PDO_FIELDS and len(data) == 6:
-            first, second = self.variables(node, kind)
-            return {first.name: first.decode_raw(data[0:2]), second.name: second.decode_raw(data[2:6]),
-                    "index": _PDO_FIELDS[kind]}
+        """The decoded fields of one frame (empty for kinds without a payload to decode)."""
+        if kind in self.pdo:
+            layout, names, indices = self.pdo[kind]
+            if len(data) == layout.size:
+                return {**dict(zip(names, layout.unpack(data))), "index": indices}
+            return {}
         if kind == "heartbeat" and data:
             return {"state": data[0]}
         if kind == "emcy" and len(data) == 8:

@@ -102,17 +102,18 @@ def test_every_rpdo_target_is_the_decoder_of_a_recorded_command_within_one_count
     last = min(m[-1]["stamp"] for m in observed.values()) * 1e-9
     st = system.stats("bridge")
     clamped = sum(v for key, v in st["events"].items() if key.startswith("clamped_"))
+    # Each node's commanded positions in counts, sorted once (a candump log holds thousands of RPDOs).
+    counts = {n: np.sort(np.array([d.counts(x) for x in implied[d.segment][:, d.joint]])) for n, d in DRIVES.items()}
     matched = unmatched = 0
     previous = {}
     for f in system.frames():
         if f.kind != "rpdo1" or not first + 3 * TS < f.t < last:
             continue
         control, target = pdo_values(f)
-        drive = DRIVES[f.node]
-        counts = np.array([drive.counts(x) for x in implied[drive.segment][:, drive.joint]])
+        near = counts[f.node][np.clip(np.searchsorted(counts[f.node], target) - 1, 0, None):][:2]
         held = previous.get(f.node) == target
         previous[f.node] = target
-        if np.abs(counts - target).min() <= 1:
+        if len(near) and np.abs(near - target).min() <= 1:
             matched += 1
         elif not held:     # a target is re-sent every SYNC until the next command
             unmatched += 1
