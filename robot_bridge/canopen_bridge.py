@@ -78,10 +78,11 @@ class CanopenBridge(Bridge):
 
     def monitor_now(self, t: float) -> float:
         """Heartbeats are judged at the bus time the receive thread has reached: a backlog of
-        frames (a busy machine) is not a silent drive. The allowance is at most half a heartbeat
-        period: a drive that is really gone is reported 1.5 periods after its last heartbeat
-        when the receive thread is current, and at most 2 periods when it is behind."""
-        return t - min(self.rx_lag_s, 0.5 * self.settings.heartbeat_period_s)
+        frames (a busy machine) is not a silent drive. So a drive is reported 1.5 heartbeat
+        periods after its last heartbeat when the receive thread is current, plus the backlog
+        when it is behind; the allowance is at most two periods, so a bus gone quiet
+        altogether is still reported within 3.5."""
+        return t - min(self.rx_lag_s, 2.0 * self.settings.heartbeat_period_s)
 
     def _on_position(self, key: tuple[int, int], metres: float, rx_s: float) -> None:
         self.on_joint_feedback(key[0], key[1], metres, rx_s)

@@ -158,7 +158,7 @@ class CanopenMaster:
                                    lambda can_id, data, ts, d=drive: self._on_tpdo(d, data, ts))
             node.emcy.add_callback(lambda e, d=drive: self._on_emcy(d, e))
             self.network.subscribe(cia402.HEARTBEAT_BASE + joint.node_id,
-                                   lambda can_id, data, ts, d=drive: self._on_heartbeat(d, data))
+                                   lambda can_id, data, ts, d=drive: self._on_heartbeat(d, data, ts))
         if MASTER_NODE_ID in self.drives:
             raise StartupError(f"node id {MASTER_NODE_ID} is the bridge's own (its heartbeat); give "
                                f"{self.drives[MASTER_NODE_ID].name} another node id in [segments.drives]")
@@ -183,7 +183,7 @@ class CanopenMaster:
         self.network.notify(frame.arbitration_id, frame.data, rx_s)
 
     # ------------------------------------------------------------ receive side
-    def _on_heartbeat(self, drive: Drive, data: bytes) -> None:
+    def _on_heartbeat(self, drive: Drive, data: bytes, timestamp: float = 0.0) -> None:
         if not data:
             return
         drive.nmt = data[0]
@@ -197,7 +197,9 @@ class CanopenMaster:
             return
         if self.started and data[0] != cia402.NMT_OPERATIONAL:   # stopped or pre-operational: no PDOs
             self._fault(drive, "nmt_state")
-        self.on_heartbeat(drive.key, time.monotonic())
+        # When it was on the bus, on the monotonic clock (the frame's receive stamp is wall time).
+        now = time.monotonic()
+        self.on_heartbeat(drive.key, now - max(0.0, time.time() - timestamp) if timestamp > 0 else now)
 
     def _on_tpdo(self, drive: Drive, data, timestamp: float) -> None:
         if len(data) != PDO_LAYOUT.size:

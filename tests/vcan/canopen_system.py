@@ -18,7 +18,12 @@ from common.robot import paper_demo
 from robot_bridge.tools.canopen_log import read_log
 from zenoh_harness import ROOT, Bus, Processes, free_port, wait_for
 
-TIME_SCALE = float(os.environ.get("CLARKE_HIL_TIME_SCALE", "20" if os.environ.get("CLARKE_IN_VM") == "1" else "1"))
+# 40 in the VM, twice test_hil.py's 20: a CANopen cycle is 41 frames (SYNC, 20 RPDOs, 20 TPDOs)
+# against about 18 of the project's protocol, and at 20 the emulated CPUs fell behind: the
+# bridge's receive lagged by seconds and judged drives silent whose heartbeats were on time
+# (drive-sim counted 0 missed). CLARKE_CANOPEN_TIME_SCALE overrides it.
+TIME_SCALE = float(os.environ.get("CLARKE_CANOPEN_TIME_SCALE",
+                                  "40" if os.environ.get("CLARKE_IN_VM") == "1" else "1"))
 F = TIME_SCALE
 ROBOT = paper_demo()
 DRIVES = {d.node_id: d for d in robot_drives(ROBOT)}
