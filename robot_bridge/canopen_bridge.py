@@ -186,7 +186,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
             except StartupError as exc:
                 svc.log.error("bridge: %s", exc)
                 return 1
-            svc.stats.detail.update(canopen_startup_s=round(took, 3))
+            svc.stats.detail.update(canopen_startup_s=round(took, 3), canopen=bridge.master.detail())
             bridge.forget_startup_heartbeats()
             svc.subscribe_segments("command", segments, on_message=bridge.on_command)
             serve_reset(svc, robot, bridge)

@@ -18,12 +18,14 @@ from common.robot import paper_demo
 from robot_bridge.tools.canopen_log import read_log
 from zenoh_harness import ROOT, Bus, Processes, free_port, wait_for
 
-# 40 in the VM, twice test_hil.py's 20: a CANopen cycle is 41 frames (SYNC, 20 RPDOs, 20 TPDOs)
-# against about 18 of the project's protocol, and at 20 the emulated CPUs fell behind: the
-# bridge's receive lagged by seconds and judged drives silent whose heartbeats were on time
-# (drive-sim counted 0 missed). CLARKE_CANOPEN_TIME_SCALE overrides it.
-TIME_SCALE = float(os.environ.get("CLARKE_CANOPEN_TIME_SCALE",
-                                  "40" if os.environ.get("CLARKE_IN_VM") == "1" else "1"))
+IN_VM = os.environ.get("CLARKE_IN_VM") == "1"
+# With the control chain: 40 in the VM, twice test_hil.py's 20. A CANopen cycle is 41 frames
+# (SYNC, 20 RPDOs, 20 TPDOs) against about 18 of the project's protocol, and at 20 the emulated
+# CPUs fell behind: the bridge's receive lagged by seconds and judged drives silent whose
+# heartbeats were on time (drive-sim counted 0 missed). CLARKE_CANOPEN_TIME_SCALE overrides it.
+TIME_SCALE = float(os.environ.get("CLARKE_CANOPEN_TIME_SCALE", "40" if IN_VM else "1"))
+# Without the chain (bridge and drives only: the fault tests), half of that suffices.
+FAULT_TIME_SCALE = float(os.environ.get("CLARKE_CANOPEN_FAULT_TIME_SCALE", "20" if IN_VM else "1"))
 F = TIME_SCALE
 ROBOT = paper_demo()
 DRIVES = {d.node_id: d for d in robot_drives(ROBOT)}
@@ -40,15 +42,15 @@ def k(segment, kind):
     return keys.segment_key("demo", segment, kind)
 
 
-def _robot_file(path: Path) -> Path:
+def _robot_file(path: Path, f: float) -> Path:
     path.write_text(f"""[robot]
 name = "demo"
 [framework]
-v_max_m_s = {V_MAX!r}
-a_max_m_s2 = {A_MAX!r}
-sample_time_s = {TS!r}
+v_max_m_s = {0.01 / f!r}
+a_max_m_s2 = {0.01 / f**2!r}
+sample_time_s = {0.01 * f!r}
 [plant]
-time_constant_s = {0.2 * F!r}
+time_constant_s = {0.2 * f!r}
 noise_amplitude_m = 0.0001
 """ + "[[segments]]\nn = 5\nlength_m = 0.07\ndistance_m = 0.01\n" * 4)
     return path
@@ -57,12 +59,15 @@ noise_amplitude_m = 0.0001
 class CanopenSystem:
     """candump, router, drive-sim, the CANopen bridge and the control chain on one vcan interface."""
 
-    def __init__(self, tmp: Path, channel: str, candump: str, chain: bool = True, **extra):
+    def __init__(self, tmp: Path, channel: str, candump: str, chain: bool = True, scale: float = F, **extra):
+        """``scale``: the time scale of this system (sample time 10 ms x scale, ...)."""
         self.tmp, self.channel = tmp, channel
+        self.F = F = scale
+        self.TS, self.HEARTBEAT = 0.01 * F, 0.1 * F
         self.procs = Processes(f"tcp/127.0.0.1:{free_port()}", tmp)
         self.settings = dict(
-            robot_file=str(_robot_file(tmp / "robot.toml")), bus_protocol="canopen", can_interface="socketcan",
-            can_channel=channel, command_timeout_s=0.1 * F, heartbeat_period_s=HEARTBEAT,
+            robot_file=str(_robot_file(tmp / "robot.toml", F)), bus_protocol="canopen", can_interface="socketcan",
+            can_channel=channel, command_timeout_s=0.1 * F, heartbeat_period_s=0.1 * F,
             measured_timeout_s=0.1 * F, desired_timeout_s=0.1 * F, max_age_s=0.5 * F, max_future_s=0.05 * F,
             stats_period_s=0.25 * F, canopen_sdo_timeout_s=0.5 * F, canopen_startup_timeout_s=10.0 * F,
             measured_max_age_samples=3 if F == 1 else 50, log_level="INFO", **extra)
@@ -70,11 +75,11 @@ class CanopenSystem:
         self.candump = subprocess.Popen([candump, "-L", channel], stdout=open(self.candump_log, "w"),
                                         stderr=subprocess.DEVNULL)
         self.procs.start("router", **self.settings)
-        time.sleep(0.3 + F / 20)
+        time.sleep(0.3 + self.F / 20)
         self.bus = Bus(self.procs.endpoint)
         self.bus.subscribe("clarke/demo/**")
         self.sim = self.procs.start("drive-sim", **self.settings)
-        wait_for(lambda: self.bus.stats("demo", "drive-sim"), 60 + 10 * F, "drive-sim alive")
+        wait_for(lambda: self.bus.stats("demo", "drive-sim"), 60 + 10 * self.F, "drive-sim alive")
         self.bridge = self.procs.start("bridge", **self.settings)
         if chain:
             for name in ("controller", "trajectory", "planner"):
@@ -96,12 +101,13 @@ class CanopenSystem:
         raise AssertionError(f"no answer on {key}")
 
     def fault(self, request: dict) -> dict:
-        reply = self.ask(keys.drive_faults_key("demo"), request, timeout=10 + F)
+        reply = self.ask(keys.drive_faults_key("demo"), request, timeout=10 + self.F)
         assert reply["ok"], reply
         return reply
 
     def reset_faults(self) -> dict:
-        proc = self.procs.run_cli("reset-faults", "--timeout", str(30 + 5 * F), timeout=60 + 10 * F, **self.settings)
+        proc = self.procs.run_cli("reset-faults", "--timeout", str(30 + 5 * self.F), timeout=60 + 10 * self.F,
+                                  **self.settings)
         assert proc.returncode == 0, proc.stdout + proc.stderr
         return json.loads(proc.stdout)
 
