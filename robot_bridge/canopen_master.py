@@ -28,8 +28,8 @@ with TPDO1; each answer gives the joint's position to ``on_position``.
 
 Supervision: a drive whose statusword shows Fault (bit 3) or a following error (bit 13), a
 heartbeat timeout, or a boot-up message during the run (a reboot) faults the robot: every
-drive still enabled gets Quick stop (controlword 0x0002, target = its actual position) in the
-next cycle, and no RPDO goes to a drive that is not in Operation enabled. EMCY frames are
+drive still enabled gets Quick stop (controlword 0x0002, target = its actual position) at
+once, only once, and no RPDO goes to a drive that is not in Operation enabled. EMCY frames are
 decoded and counted. :meth:`CanopenMaster.reset_faults` is the only way back: a fault-reset
 edge (0x6040 bit 7) on faulted drives, re-configuration of rebooted ones, then the start-up's
 step 5 for every drive.
@@ -167,6 +167,7 @@ class CanopenMaster:
         self.started = False
         self.phase = "CANopen start-up"     # names what failed in errors
         self.resetting = False              # reset_faults running: no RPDO
+        self.cycle_lock = threading.Lock()  # one RPDO pass at a time (cycle, quick_stop_all)
         self._boot_seen: set[int] = set()
         self.sync_sent = 0
 
@@ -241,7 +242,17 @@ class CanopenMaster:
         if new:
             self._count("events", f"fault_{reason}")
             log.error("drive %s: %s: quick stop of every drive", drive.name, reason.replace("_", " "))
+            self.quick_stop_all()
             self.on_fault(drive.key, reason)
+
+    def quick_stop_all(self) -> None:
+        """Quick stop now, not at the next cycle: an RPDO1 with controlword 0x0002 and the actual
+        position to every drive still enabled. (A drive acts on a synchronous RPDO at the next
+        SYNC, so the stop takes effect within one sample either way; sending it at once keeps
+        the receive path's delay out of it.) Each drive gets it once; nothing follows."""
+        with self.cycle_lock:
+            for drive in self.drives.values():
+                self._send_rpdo(drive, stop=True)
 
     # ------------------------------------------------------------ cyclic
     def heartbeat(self) -> None:
@@ -262,29 +273,36 @@ class CanopenMaster:
     def cycle(self) -> None:
         """RPDO1 to every drive the master enabled and whose statusword shows Operation enabled;
         while the robot is faulted, each of them gets Quick stop once (and nothing after), then SYNC."""
-        faulted = bool(self.faults)
-        for drive in self.drives.values():
-            if self.resetting:
-                break
-            if not drive.enabled or drive.state is not cia402.State.OPERATION_ENABLED or drive.target_counts is None:
-                continue
-            if faulted:
-                drive.enabled = False
-                if drive.actual_counts is not None:
-                    drive.target_counts = drive.actual_counts
-                control = cia402.CW_QUICK_STOP
-                self._count("events", "quick_stop_sent")
-            else:
-                control = cia402.CW_ENABLE_OPERATION
-            try:
-                self.network.send_message(drive.rpdo_cob_id, PDO_LAYOUT.pack(control, drive.target_counts))
-            except BusError:
-                return
+        with self.cycle_lock:
+            faulted = bool(self.faults)
+            for drive in self.drives.values():
+                if self.resetting:
+                    break
+                if not self._send_rpdo(drive, stop=faulted):
+                    return
         try:
             self.network.sync.transmit()
             self.sync_sent += 1
         except BusError:
             pass
+
+    def _send_rpdo(self, drive: Drive, stop: bool) -> bool:
+        """RPDO1 to ``drive`` if the master enabled it and it reports operation enabled; with
+        ``stop``, Quick stop at its actual position, after which it is no longer enabled (under
+        ``cycle_lock``). False when the bus refused the frame."""
+        if not drive.enabled or drive.state is not cia402.State.OPERATION_ENABLED or drive.target_counts is None:
+            return True
+        if stop:
+            drive.enabled = False
+            if drive.actual_counts is not None:
+                drive.target_counts = drive.actual_counts
+            self._count("events", "quick_stop_sent")
+        control = cia402.CW_QUICK_STOP if stop else cia402.CW_ENABLE_OPERATION
+        try:
+            self.network.send_message(drive.rpdo_cob_id, PDO_LAYOUT.pack(control, drive.target_counts))
+        except BusError:
+            return False
+        return True
 
     # ------------------------------------------------------------ start-up
     def start(self, boot_timeout_s: float = 5.0, enable_timeout_s: float = 3.0) -> float:
