@@ -75,7 +75,17 @@ def _reset(system, since: float):
     return reply
 
 
+def _running(system):
+    """Each test starts with every drive enabled: a reset if an earlier test left a fault."""
+    st = wait_for(lambda: system.stats("bridge"), 10 + 5 * system.F, "bridge stats")
+    if "fault" in st["status"] or "silent" in st["status"]:
+        system.fault({"heartbeat_resume": [[s, j] for s in range(4) for j in range(5)]})
+        time.sleep(2 * system.HEARTBEAT)
+        _reset(system, time.time())
+
+
 def test_a_drive_fault_quick_stops_every_drive_within_one_sample_until_reset(system):
+    _running(system)
     t0 = time.time()
     system.fault({"drive_fault": [[1, 2]]})
     st = _wait_fault(system, "S1J2", t0)
@@ -103,6 +113,7 @@ def test_a_drive_fault_quick_stops_every_drive_within_one_sample_until_reset(sys
 
 
 def test_a_heartbeat_stop_is_reported_within_one_and_a_half_periods(system):
+    _running(system)
     node = next(n for n, d in DRIVES.items() if (d.segment, d.joint) == (2, 0))
     t0 = time.time()
     system.fault({"heartbeat_stop": [[2, 0]]})
@@ -114,14 +125,16 @@ def test_a_heartbeat_stop_is_reported_within_one_and_a_half_periods(system):
     assert stops, "no quick stop after the heartbeat stopped"
     reaction = min(stops.values()) - last_beat
     print(f"heartbeat stop: reported (quick stop) {reaction * 1e3:.1f} ms after the last heartbeat "
-          f"(period {system.HEARTBEAT * 1e3:g} ms, limit 1.5 periods + one sample)")
-    assert reaction <= 1.5 * system.HEARTBEAT + system.TS * 1.2, reaction
+          f"(period {system.HEARTBEAT * 1e3:g} ms; limit 1.5 periods, plus one sample for the bridge's "
+          f"once-per-sample check and one for its receive path)")
+    assert reaction <= 1.5 * system.HEARTBEAT + 2 * system.TS, reaction
     system.fault({"heartbeat_resume": [[2, 0]]})
     time.sleep(2 * system.HEARTBEAT)
     _reset(system, time.time())
 
 
 def test_a_rebooted_drive_is_reconfigured_and_commanded_only_after_reset(system):
+    _running(system)
     node = next(n for n, d in DRIVES.items() if (d.segment, d.joint) == (3, 4))
     t0 = time.time()
     system.fault({"reboot": [[3, 4]]})
