@@ -150,9 +150,11 @@ class _DriveNode(LocalNode):
         self.after_write = None
 
     def associate_network(self, network) -> None:
+        """Attach to a network without canopen's NmtSlave heartbeat task (this module runs NMT)."""
         self.network = self.sdo.network = self.emcy.network = self.nmt.network = network
 
     def set_data(self, index, subindex, data, check_writable=False) -> None:
+        """Store an SDO write, then let the drive act on it (PDO parameters, 0x1016, 0x1017, ...)."""
         super().set_data(index, subindex, data, check_writable)
         if self.after_write is not None:
             self.after_write(index, subindex, data)
@@ -268,6 +270,7 @@ class _Drive:
             self.update_active()
 
     def set_mode(self, mode: int) -> None:
+        """Modes of operation (0x6060), mirrored in 0x6061."""
         self.mode = mode
         self.update_active()
 
@@ -281,6 +284,7 @@ class _Drive:
             self.pending = None
 
     def statusword(self) -> int:
+        """The statusword (0x6041) of the drive's state and following-error bit."""
         return c4.statusword_for(self.state, following_error=self.following_error)
 
     def fault(self, code: int) -> None:
@@ -308,6 +312,7 @@ class _Drive:
             self.pending = counts
 
     def apply_demand(self, counts: int) -> None:
+        """The position demand [counts] the joint now follows."""
         self.demand = counts
         self.sim.set_input(self.i, self.joint.metres(counts))
 
@@ -327,6 +332,7 @@ class _Drive:
             self.pending = None
 
     def send_tpdo(self, tpdo: _Pdo) -> None:
+        """Pack and send one TPDO (a type-0 TPDO only when its data changed)."""
         tpdo.layout.pack_into(tpdo.msg.data, 0, *[get() for get in tpdo.getters])
         if tpdo.trans_type == 0:        # acyclic synchronous: only when the data changed
             if tpdo.msg.data == tpdo.last:
@@ -336,6 +342,7 @@ class _Drive:
         self.sim.counts["tpdos"] += 1
 
     def on_rpdo(self, data) -> None:
+        """An RPDO: controlword at once, target at the next SYNC (synchronous) or at once."""
         rpdo = self.rpdo
         if rpdo is None or self.nmt != c4.NMT_OPERATIONAL:
             return
@@ -354,10 +361,12 @@ class _Drive:
                       self.build_pdo(c4.TPDO1_COMM, c4.TPDO1_MAP, rx=False))
 
     def set_pdos(self, rpdo: _Pdo | None, tpdo: _Pdo | None) -> None:
+        """The PDOs the drive runs with (None: not valid)."""
         self.rpdo, self.tpdo = rpdo, tpdo
         self.sim.route_rpdo(self, rpdo.cob_id if rpdo is not None else None)
 
     def build_pdo(self, comm: int, mapping: int, rx: bool) -> _Pdo | None:
+        """A PDO from its communication and mapping parameters as the master wrote them (None: not valid)."""
         cob_id = self.node.stored(comm, 1)
         if cob_id & PDO_INVALID:
             return None
@@ -371,6 +380,7 @@ class _Drive:
         return pdo
 
     def mapped(self, entry: int) -> tuple[int, int, int]:
+        """(index, sub-index, bits) of a mapping entry."""
         return entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
 
     def rx_handler(self, index: int, subindex: int):
@@ -413,6 +423,7 @@ class _Drive:
             raise SdoAbortedError(ABORT_PDO_LENGTH)
 
     def check_pdo_write(self, index: int, subindex: int, value: int) -> None:
+        """Abort an SDO write to a PDO parameter that CiA 301 does not allow now."""
         comm = index - 0x200 if index in (c4.RPDO1_MAP, c4.TPDO1_MAP) else index
         valid = not self.node.stored(comm, 1) & PDO_INVALID
         if index in (c4.RPDO1_COMM, c4.TPDO1_COMM):
@@ -484,6 +495,7 @@ class _Drive:
             self.sim.watch_heartbeat(producer)
 
     def heartbeat_seen(self, now: float) -> None:
+        """The consumed heartbeat arrived: its deadline moves on."""
         self.consumer_deadline = now + self.consumer[1]
 
     def heartbeat_lost(self) -> None:
@@ -498,6 +510,7 @@ class _Drive:
             self.sim.emcy(self, EMCY_HEARTBEAT)
 
     def describe(self) -> dict:
+        """The drive in the snapshot: node id, NMT state, CiA 402 state, statusword."""
         return {"node_id": self.id, "nmt": NMT_NAMES.get(self.nmt, str(self.nmt)), "state": self.state.value,
                 "statusword": self.statusword(), "heartbeat": self.heartbeat_on and self.hb_period_s > 0}
 
@@ -626,6 +639,7 @@ class SimulatedDrives:
         return self._tmp.astype(np.int64).tolist()
 
     def measure_one(self, drive: _Drive) -> int:
+        """One drive's position actual now [counts], with noise."""
         self.advance(time.monotonic())
         drive.position_counts = self._measure()[drive.i]
         return drive.position_counts
@@ -640,6 +654,7 @@ class SimulatedDrives:
         self._u[i] = self._y[i]
 
     def set_input(self, i: int, metres: float) -> None:
+        """The held input [m] of joint ``i``'s PT1."""
         self._u[i] = metres
 
     def position_m(self, segment: int, joint: int) -> float:
@@ -650,6 +665,7 @@ class SimulatedDrives:
 
     # ------------------------------------------------------------ bus
     def send(self, cob_id: int, data: bytes) -> None:
+        """Send one 11-bit frame."""
         self.send_msg(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
 
     def send_msg(self, msg: can.Message) -> None:
@@ -731,6 +747,7 @@ class SimulatedDrives:
 
     # ------------------------------------------------------------ heartbeats
     def wake_heartbeats(self) -> None:
+        """Wake the heartbeat thread (a period or a deadline changed)."""
         self._wake.set()
 
     def _heartbeat_loop(self) -> None:
