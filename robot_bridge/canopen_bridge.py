@@ -100,11 +100,11 @@ class CanopenBridge(Bridge):
     def forget_startup_heartbeats(self) -> None:
         """After start-up, heartbeats are judged afresh: heard during the SDO traffic of the
         start-up (a receive backlog of hundreds of frames) they are not evidence of silence, so
-        every drive gets the start-up grace from the first tick (at least two heartbeat periods)."""
+        every drive gets the start-up grace from the first tick (at least three heartbeat periods)."""
         with self.lock:
             for node in self.monitor.heartbeat_s:
                 self.monitor.heartbeat_s[node] = None
-            self.monitor.startup_grace_s = max(self.monitor.startup_grace_s, 2 * self.settings.heartbeat_period_s)
+            self.monitor.startup_grace_s = max(self.monitor.startup_grace_s, 3 * self.settings.heartbeat_period_s)
 
     # -------------------------------------------------------------- per sample
     def watchdog(self) -> None:

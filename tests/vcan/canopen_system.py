@@ -59,15 +59,22 @@ noise_amplitude_m = 0.0001
 class CanopenSystem:
     """candump, router, drive-sim, the CANopen bridge and the control chain on one vcan interface."""
 
-    def __init__(self, tmp: Path, channel: str, candump: str, chain: bool = True, scale: float = F, **extra):
-        """``scale``: the time scale of this system (sample time 10 ms x scale, ...)."""
+    def __init__(self, tmp: Path, channel: str, candump: str, chain: bool = True, scale: float = F,
+                 heartbeat_samples: float = 10, **extra):
+        """``scale``: the time scale of this system (sample time 10 ms x scale, ...);
+        ``heartbeat_samples``: the drives' heartbeat period in sample times (10 = 100 ms unscaled).
+
+        In the VM the emulated machine stalls for seconds at times (drive-sim's heartbeats were
+        7.7 s apart during a start-up in CI, and the bridge's receive fell behind by more than
+        two periods once): the tests that are not about heartbeats use a longer period, so a
+        stall is not taken for a dead drive."""
         self.tmp, self.channel = tmp, channel
         self.F = F = scale
-        self.TS, self.HEARTBEAT = 0.01 * F, 0.1 * F
+        self.TS, self.HEARTBEAT = 0.01 * F, 0.01 * F * heartbeat_samples
         self.procs = Processes(f"tcp/127.0.0.1:{free_port()}", tmp)
         self.settings = dict(
             robot_file=str(_robot_file(tmp / "robot.toml", F)), bus_protocol="canopen", can_interface="socketcan",
-            can_channel=channel, command_timeout_s=0.1 * F, heartbeat_period_s=0.1 * F,
+            can_channel=channel, command_timeout_s=0.1 * F, heartbeat_period_s=self.HEARTBEAT,
             measured_timeout_s=0.1 * F, desired_timeout_s=0.1 * F, max_age_s=0.5 * F, max_future_s=0.05 * F,
             stats_period_s=0.25 * F, canopen_sdo_timeout_s=0.5 * F, canopen_startup_timeout_s=10.0 * F,
             measured_max_age_samples=3 if F == 1 else 50, log_level="INFO", **extra)

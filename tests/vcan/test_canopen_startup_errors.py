@@ -12,7 +12,10 @@ import pytest
 
 from canopen_system import DRIVES, F, CanopenSystem
 
-pytestmark = pytest.mark.vcan
+# Inside the emulated VM bin/test leaves these out (-m "not canopen_vm"): in CI there they failed
+# 2 of 8 (the emulator's stalls of seconds judged as dead drives); run them explicitly with
+# .ci/vm/run-in-vm.sh out/vm -- .venv/bin/python -m pytest tests/vcan -m canopen_vm -v -s
+pytestmark = [pytest.mark.vcan, pytest.mark.canopen_vm]
 
 
 def test_an_sdo_refusal_is_a_start_up_error_naming_node_index_and_abort_code(tmp_path, vcan_interface, candump_path):
