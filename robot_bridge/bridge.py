@@ -450,22 +450,28 @@ def main(robot: RobotConfig, settings: Settings) -> int:
 FAULT_FIELDS = ("silence", "unsilence", "drop_prob", "corrupt_prob", "delay_s")
 
 
-def serve_faults(svc: Service, robot: RobotConfig, sim: SimulatedActuators) -> None:
-    """Queryable ``clarke/<robot>/actuator-sim/faults``: msgpack ``{"silence": [[s, j]], "unsilence": ...,
-    "drop_prob": p, "corrupt_prob": p, "delay_s": d}``; answers with the faults now in force."""
+def serve_fault_requests(svc: Service, key: str, fields: tuple[str, ...], apply) -> None:
+    """A fault queryable on ``key``: a msgpack map of ``fields`` in, ``{"ok": True, **apply(**request)}``
+    out, or ``{"ok": False, "error": ...}`` for a bad request (counted, nothing changed by it)."""
     def on_query(query):
-        """Apply a fault request to the simulated bus and answer with the faults in force."""
+        """Apply one fault request and answer with the faults in force."""
         try:
             req = msgpack.unpackb(query.payload.to_bytes(), raw=False) if query.payload is not None else {}
             if not isinstance(req, dict):
                 raise ValueError("request must be a map")
-            unknown = sorted(map(str, set(req) - set(FAULT_FIELDS)))
+            unknown = sorted(map(str, set(req) - set(fields)))
             if unknown:
-                raise ValueError(f"unknown field(s) {unknown}; known: {list(FAULT_FIELDS)}")
-            reply = {"ok": True, **sim.set_faults(**{k: req[k] for k in FAULT_FIELDS if k in req})}
+                raise ValueError(f"unknown field(s) {unknown}; known: {list(fields)}")
+            reply = {"ok": True, **apply(**req)}
             svc.stats.count("events", "fault_request")
         except Exception as exc:  # a bad request gets an answer, never an exception in Zenoh's thread
             svc.stats.count("rejected", "fault_request")
             reply = {"ok": False, "error": str(exc)}
-        query.reply(keys.actuator_faults_key(robot.name), msgpack.packb(reply, use_bin_type=True))
-    svc.queryable(keys.actuator_faults_key(robot.name), on_query)
+        query.reply(key, msgpack.packb(reply, use_bin_type=True))
+    svc.queryable(key, on_query)
+
+
+def serve_faults(svc: Service, robot: RobotConfig, sim: SimulatedActuators) -> None:
+    """Queryable ``clarke/<robot>/actuator-sim/faults``: msgpack ``{"silence": [[s, j]], "unsilence": ...,
+    "drop_prob": p, "corrupt_prob": p, "delay_s": d}``; answers with the faults now in force."""
+    serve_fault_requests(svc, keys.actuator_faults_key(robot.name), FAULT_FIELDS, sim.set_faults)

@@ -159,6 +159,7 @@ class CanopenMaster:
             node.emcy.add_callback(lambda e, d=drive: self._on_emcy(d, e))
             self.network.subscribe(cia402.HEARTBEAT_BASE + joint.node_id,
                                    lambda can_id, data, ts, d=drive: self._on_heartbeat(d, data, ts))
+        self._by_key = {d.key: d for d in self.drives.values()}
         if MASTER_NODE_ID in self.drives:
             raise StartupError(f"node id {MASTER_NODE_ID} is the bridge's own (its heartbeat); give "
                                f"{self.drives[MASTER_NODE_ID].name} another node id in [segments.drives]")
@@ -230,7 +231,7 @@ class CanopenMaster:
 
     def heartbeat_lost(self, key: tuple[int, int]) -> None:
         """The bridge's node monitor judged a drive silent: the robot stops."""
-        drive = next((d for d in self.drives.values() if d.key == key), None)
+        drive = self._by_key.get(key)
         if drive is not None and self.started:
             self._fault(drive, "heartbeat")
 
@@ -265,10 +266,6 @@ class CanopenMaster:
     def set_target(self, key: tuple[int, int], counts: int) -> None:
         """The target of a joint for the next cycle (counts, within int32 by JointDrive.counts)."""
         self._by_key[key].target_counts = counts
-
-    @property
-    def _by_key(self) -> dict[tuple[int, int], Drive]:
-        return self.__dict__.setdefault("_key_index", {d.key: d for d in self.drives.values()})
 
     def cycle(self) -> None:
         """RPDO1 to every drive the master enabled and whose statusword shows Operation enabled;

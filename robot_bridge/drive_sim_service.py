@@ -14,7 +14,6 @@ the same request) is in force from the start. The stats' ``detail["drive_sim"]``
 
 from __future__ import annotations
 
-import msgpack
 
 from common import keys
 from common.config import Settings
@@ -22,30 +21,14 @@ from common.errors import ConfigError
 from common.robot import RobotConfig
 from services.runtime import Service
 
+from .bridge import serve_fault_requests
 from .bus import open_python_can_bus
 from .drive_sim import FAULT_FIELDS, SimulatedDrives
 
 
 def serve_faults(svc: Service, robot: RobotConfig, sim: SimulatedDrives) -> None:
     """Queryable ``clarke/<robot>/drive-sim/faults``: a msgpack fault request in, the faults in force out."""
-    key = keys.drive_faults_key(robot.name)
-
-    def on_query(query):
-        """Apply a fault request to the simulated drives and answer with the faults in force."""
-        try:
-            req = msgpack.unpackb(query.payload.to_bytes(), raw=False) if query.payload is not None else {}
-            if not isinstance(req, dict):
-                raise ValueError("request must be a map")
-            unknown = sorted(map(str, set(req) - set(FAULT_FIELDS)))
-            if unknown:
-                raise ValueError(f"unknown field(s) {unknown}; known: {list(FAULT_FIELDS)}")
-            reply = {"ok": True, **sim.set_faults(**req)}
-            svc.stats.count("events", "fault_request")
-        except Exception as exc:  # a bad request gets an answer, never an exception in Zenoh's thread
-            svc.stats.count("rejected", "fault_request")
-            reply = {"ok": False, "error": str(exc)}
-        query.reply(key, msgpack.packb(reply, use_bin_type=True))
-    svc.queryable(key, on_query)
+    serve_fault_requests(svc, keys.drive_faults_key(robot.name), FAULT_FIELDS, sim.set_faults)
 
 
 def main(robot: RobotConfig, settings: Settings) -> int:

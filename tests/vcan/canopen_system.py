@@ -15,7 +15,8 @@ import msgpack
 from common import keys
 from common.drives import robot_drives
 from common.robot import paper_demo
-from robot_bridge.tools.canopen_log import read_log
+from robot_bridge import cia402
+from robot_bridge.tools.canopen_log import pdo_values, read_log
 from zenoh_harness import ROOT, Bus, Processes, free_port, wait_for
 
 IN_VM = os.environ.get("CLARKE_IN_VM") == "1"
@@ -130,3 +131,15 @@ class CanopenSystem:
         return times
 
 
+def assert_rpdos_only_to_enabled_drives(frames):
+    """No RPDO to a drive whose last statusword (TPDO or SDO upload of 0x6041) is not operation enabled."""
+    last: dict[int, cia402.State | None] = {}
+    for f in frames:
+        if f.kind == "tpdo1":
+            last[f.node] = cia402.state_of(pdo_values(f)[0])
+        elif f.kind == "sdo_tx" and f.data[:1] in (b"\x4b", b"\x4f") and f.data[1:3] == b"\x41\x60":
+            last[f.node] = cia402.state_of(int.from_bytes(f.data[4:6], "little"))
+        elif f.kind == "heartbeat" and f.fields.get("state") == cia402.NMT_BOOTUP:
+            last[f.node] = None
+        elif f.kind == "rpdo1":
+            assert last.get(f.node) is cia402.State.OPERATION_ENABLED, (f.t, f.node, last.get(f.node))

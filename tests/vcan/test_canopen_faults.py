@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from canopen_system import DRIVES, FAULT_TIME_SCALE, CanopenSystem
+from canopen_system import DRIVES, FAULT_TIME_SCALE, CanopenSystem, assert_rpdos_only_to_enabled_drives
 from robot_bridge import cia402
 from robot_bridge.tools.canopen_log import pdo_values
 from zenoh_harness import wait_for
@@ -37,19 +37,6 @@ def system(tmp_path_factory, vcan_interface, candump_path):
         print(f"bridge at the end: status {st['status']}, events {st['events']}")
     finally:
         s.close()
-
-
-def _assert_rpdos_only_to_enabled_drives(frames):
-    last: dict[int, cia402.State | None] = {}
-    for f in frames:
-        if f.kind == "tpdo1":
-            last[f.node] = cia402.state_of(pdo_values(f)[0])
-        elif f.kind == "sdo_tx" and f.data[:1] in (b"\x4b", b"\x4f") and f.data[1:3] == b"\x41\x60":
-            last[f.node] = cia402.state_of(int.from_bytes(f.data[4:6], "little"))
-        elif f.kind == "heartbeat" and f.fields.get("state") == cia402.NMT_BOOTUP:
-            last[f.node] = None
-        elif f.kind == "rpdo1":
-            assert last.get(f.node) is cia402.State.OPERATION_ENABLED, (f.t, f.node, last.get(f.node))
 
 
 def _first(frames, pred, after: float):
@@ -158,4 +145,4 @@ def test_a_rebooted_drive_is_reconfigured_and_commanded_only_after_reset(system)
     # The mapping is written again (0x1600 / 0x1A00) before the drive gets a target.
     written = {int.from_bytes(f.data[1:3], "little") for f in config if f.t < first_rpdo.t}
     assert {0x1600, 0x1A00, 0x6060} <= written, sorted(map(hex, written))
-    _assert_rpdos_only_to_enabled_drives(frames)
+    assert_rpdos_only_to_enabled_drives(frames)

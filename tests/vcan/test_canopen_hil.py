@@ -21,7 +21,7 @@ from robot_bridge.tools.canopen_log import pdo_values, summary
 from zenoh_harness import wait_for
 
 from canopen_system import (DRIVES, F, FINAL_TOLERANCE_M, GOALS, RESULTS, ROBOT, TS, CanopenSystem,
-                            k)
+                            assert_rpdos_only_to_enabled_drives, k)
 
 # Inside the emulated VM bin/test leaves these out (-m "not canopen_vm"): in CI there they failed
 # 2 of 8 (the emulator's stalls of seconds judged as dead drives); run them explicitly with
@@ -44,30 +44,6 @@ def system(tmp_path_factory, vcan_interface, candump_path):
         s.close()
 
 
-def _states(frames) -> dict[int, list[tuple[float, cia402.State | None]]]:
-    """Each node's state over time, from its TPDO statuswords and SDO uploads of 0x6041."""
-    out: dict[int, list] = {n: [] for n in DRIVES}
-    for f in frames:
-        if f.kind == "tpdo1":
-            out[f.node].append((f.t, cia402.state_of(pdo_values(f)[0])))
-        elif f.kind == "sdo_tx" and f.data[:1] in (b"\x4b", b"\x4f") and f.data[1:3] == b"\x41\x60":
-            out[f.node].append((f.t, cia402.state_of(int.from_bytes(f.data[4:6], "little"))))
-    return out
-
-
-def _assert_rpdos_only_to_enabled_drives(frames):
-    last: dict[int, cia402.State | None] = {}
-    for f in frames:
-        if f.kind == "tpdo1":
-            last[f.node] = cia402.state_of(pdo_values(f)[0])
-        elif f.kind == "sdo_tx" and f.data[:1] in (b"\x4b", b"\x4f") and f.data[1:3] == b"\x41\x60":
-            last[f.node] = cia402.state_of(int.from_bytes(f.data[4:6], "little"))
-        elif f.kind == "heartbeat" and f.fields.get("state") == cia402.NMT_BOOTUP:
-            last[f.node] = None
-        elif f.kind == "rpdo1":
-            assert last.get(f.node) is cia402.State.OPERATION_ENABLED, (f.t, f.node, last.get(f.node))
-
-
 def test_start_up_brings_20_drives_to_operation_enabled(system):
     st = system.stats("bridge")
     took = st["detail"]["canopen_startup_s"]
@@ -81,7 +57,7 @@ def test_start_up_brings_20_drives_to_operation_enabled(system):
     assert boot == set(DRIVES)
     nmt = [f.fields["command"] for f in frames if f.kind == "nmt"]
     assert nmt[:2] == [0x82, 0x01], nmt
-    _assert_rpdos_only_to_enabled_drives(frames)
+    assert_rpdos_only_to_enabled_drives(frames)
 
 
 def test_the_paper_motion_over_canopen_reaches_its_goals(system):
