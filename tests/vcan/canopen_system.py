@@ -36,6 +36,10 @@ HEARTBEAT = 0.1 * F
 GOALS = {0: (0.35, 0.3), 1: (0.3, 2.0), 2: (0.35, -1.5), 3: (0.25, 3.0)}
 # As in test_hil.py: in the VM the chain's data path lags at times; 0.1 mm on a host.
 FINAL_TOLERANCE_M = 1e-4 if F == 1 else 1e-3
+# Loop gain as in test_hil.py: k_p = 10 (Table I) on a host, 2 in the VM, where the measurements
+# the controller closes the loop on are often several samples old; with k_p = 10 the loop is
+# unstable from 3 samples of delay (docs/canopen.md), with 2 it is stable to 11.
+K_P = 2.0 if IN_VM else 10.0
 RESULTS = Path(os.environ.get("CLARKE_VM_RESULTS") or str(ROOT / "out" / "vm"))
 
 
@@ -50,6 +54,7 @@ name = "demo"
 v_max_m_s = {0.01 / f!r}
 a_max_m_s2 = {0.01 / f**2!r}
 sample_time_s = {0.01 * f!r}
+k_p = {K_P!r}
 [plant]
 time_constant_s = {0.2 * f!r}
 noise_amplitude_m = 0.0001
@@ -82,16 +87,27 @@ class CanopenSystem:
         self.candump_log = tmp / "candump.log"
         self.candump = subprocess.Popen([candump, "-L", channel], stdout=open(self.candump_log, "w"),
                                         stderr=subprocess.DEVNULL)
-        self.procs.start("router", **self.settings)
-        time.sleep(0.3 + self.F / 20)
-        self.bus = Bus(self.procs.endpoint)
-        self.bus.subscribe("clarke/demo/**")
-        self.sim = self.procs.start("drive-sim", **self.settings)
-        wait_for(lambda: self.bus.stats("demo", "drive-sim"), 60 + 10 * self.F, "drive-sim alive")
-        self.bridge = self.procs.start("bridge", **self.settings)
-        if chain:
-            for name in ("controller", "trajectory", "planner"):
-                self.procs.start(name, **self.settings)
+        self.bus = None
+        try:    # a start that fails stops what it started (and keeps the logs): nothing lingers in the VM
+            self.procs.start("router", **self.settings)
+            time.sleep(0.3 + self.F / 20)
+            self.bus = Bus(self.procs.endpoint)
+            self.bus.subscribe("clarke/demo/**")
+            self.sim = self.procs.start("drive-sim", **self.settings)
+            wait_for(lambda: self.alive("drive-sim", self.sim), 60 + 10 * self.F, "drive-sim alive")
+            self.bridge = self.procs.start("bridge", **self.settings)
+            if chain:
+                for name in ("controller", "trajectory", "planner"):
+                    self.procs.start(name, **self.settings)
+        except BaseException:
+            self.close()
+            raise
+
+    def alive(self, service: str, proc) -> bool:
+        """True once ``service`` publishes stats; AssertionError with its log when it has exited."""
+        if proc.poll() is not None:
+            raise AssertionError(f"{service} exited with {proc.returncode}: {self.procs.log(proc)[-2000:]}")
+        return bool(self.bus.stats("demo", service))
 
     def stats(self, service, newer_than: float | None = None):
         st = self.bus.stats("demo", service)
@@ -120,7 +136,8 @@ class CanopenSystem:
         return json.loads(proc.stdout)
 
     def close(self):
-        self.bus.close()
+        if self.bus is not None:
+            self.bus.close()
         times = self.procs.stop_all()
         if self.candump.poll() is None:
             self.candump.send_signal(signal.SIGINT)

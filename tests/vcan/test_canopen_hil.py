@@ -31,9 +31,10 @@ pytestmark = [pytest.mark.vcan, pytest.mark.canopen_vm]
 
 @pytest.fixture(scope="module")
 def system(tmp_path_factory, vcan_interface, candump_path):
-    # Heartbeats are not what this module tests: in the VM every 50 samples (20 s at scale 40).
+    # Heartbeats are not what this module tests: in the VM every 25 samples (10 s at scale 40, the
+    # largest heartbeat_period_s there is; 50 samples was refused as a bad setting).
     s = CanopenSystem(tmp_path_factory.mktemp("canopen"), vcan_interface, candump_path,
-                      heartbeat_samples=10 if F == 1 else 50)
+                      heartbeat_samples=10 if F == 1 else 25)
     try:
         wait_for(lambda: (st := s.stats("bridge")) and st["detail"].get("canopen_startup_s")
                  and st["detail"].get("canopen") and st, 60 + 20 * F, "bridge started its drives")

@@ -55,6 +55,14 @@ VM_SETTINGS = {} if F == 1 else {"sim_feedback_period_s": 2 * TS, "measured_max_
 # seconds at times (nodes judged silent, segments held), and three runs ended 0.29, 0.70 and
 # 0.32 mm from a goal: 1 mm there, an open finding of the bridge's data path (not the protocol).
 FINAL_TOLERANCE_M = 1e-4 if F == 1 else 1e-3
+# Loop gain: Table I's k_p = 10 on a host. In the VM the controller steps once per feedback
+# period (2 samples) and its measurement is often one or more of those periods old. The largest
+# root of z^(d+1) - A z^d + (1 - A) k_p, A = exp(-2 Ts/T1), with d periods of delay: k_p = 10
+# gives 0.976 at d = 1 and 1.12 at d = 2 (unstable: a CI run ended in a 5 mm limit cycle on
+# segment 3); k_p = 2 gives 0.57 / 0.70 / 0.83 / 0.95 at d = 1 / 2 / 3 / 5 and stays below 1 to
+# d = 11. Pre-compensation makes the final position exact for any k_p; only the transient
+# tracking error grows, and no assertion here is about it.
+K_P = 10.0 if F == 1 else 2.0
 # Commands follow the feedback: one per feedback period.
 COMMAND_PERIOD = VM_SETTINGS.get("sim_feedback_period_s", TS)
 GOALS = {0: (0.35, 0.3), 1: (0.3, 2.0), 2: (0.35, -1.5), 3: (0.25, 3.0)}   # bend phi [rad], plane theta [rad]
@@ -71,6 +79,7 @@ name = "demo"
 v_max_m_s = {V_MAX!r}
 a_max_m_s2 = {A_MAX!r}
 sample_time_s = {TS!r}
+k_p = {K_P!r}
 [plant]
 time_constant_s = {0.2 * F!r}
 noise_amplitude_m = 0.0001
