@@ -16,7 +16,13 @@
 #   4. compose:  Docker Compose v2 as a CLI plugin, built with Go from the Go module proxy, if
 #                `docker compose version` fails
 #   5. wheels:   wheels of the project and all its dependencies, built on the host with a
-#                Python 3.11 (the base image's python3 is 3.11), into $CLARKE_WHEEL_DIR
+#                Python 3.11 (the base image's python3 is 3.11), into $CLARKE_WHEEL_DIR: what
+#                docker/Dockerfile installs (no optional extra unless CLARKE_WHEEL_EXTRAS says).
+#                The shared objects in them are stripped (strip --strip-unneeded, binutils, the
+#                wheel's RECORD updated): their symbol tables and debug info were about 30 MB
+#                of the image, and the image build has no network to get binutils itself. Not
+#                those of a wheel with grafted libraries (a <name>.libs/ folder, e.g. numpy):
+#                auditwheel's patchelf edits do not survive strip (the loader refuses them)
 #
 # Environment (all optional):
 #   CLARKE_CI_CACHE      cache folder (default /var/cache/clarke-ci): rootfs tarball, dockerd log
@@ -24,6 +30,8 @@
 #                        build/wheels, so change it only for other uses)
 #   CLARKE_WHEEL_PYTHON  the Python 3.11 that builds the wheels (default: the first 3.11 with pip
 #                        of /usr/bin/python3.11, python3.11, python3)
+#   CLARKE_WHEEL_EXTRAS  optional extras to include, e.g. figures (for an image built with
+#                        --build-arg EXTRAS=figures; default none: the lean service image)
 #   CLARKE_BASE_IMAGE    base image name (default clarke-base:bookworm)
 #   CLARKE_DEBIAN_MIRROR debootstrap mirror (default http://deb.debian.org/debian)
 #   CLARKE_DOCKERD_LOG   dockerd log file (default $CLARKE_CI_CACHE/dockerd.log)
@@ -37,6 +45,7 @@ export DEBIAN_FRONTEND=noninteractive
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 CACHE="${CLARKE_CI_CACHE:-/var/cache/clarke-ci}"
 WHEEL_DIR="${CLARKE_WHEEL_DIR:-$ROOT/build/wheels}"
+WHEEL_EXTRAS="${CLARKE_WHEEL_EXTRAS:-}"
 BASE_IMAGE="${CLARKE_BASE_IMAGE:-clarke-base:bookworm}"
 MIRROR="${CLARKE_DEBIAN_MIRROR:-http://deb.debian.org/debian}"
 DOCKERD_LOG="${CLARKE_DOCKERD_LOG:-$CACHE/dockerd.log}"
@@ -222,12 +231,15 @@ else
         --exclude='*.egg-info' --exclude=__pycache__ --exclude=./.pytest_cache --exclude=./.hypothesis \
         -cf - . | tar -C "$SRC" -xf -
 
-    # Dependencies are rebuilt when pyproject.toml (their list) or the Python changes.
-    key="$(cat "$ROOT/pyproject.toml" <("$PY" -c 'import sys; print(sys.version)') | sha256sum | cut -c1-16)"
+    # Dependencies are rebuilt when pyproject.toml (their list), the extras or the Python change.
+    key="$(cat "$ROOT/pyproject.toml" <("$PY" -c 'import sys; print(sys.version)'; echo "extras=$WHEEL_EXTRAS") |
+           sha256sum | cut -c1-16)"
     STAMP="$WHEEL_DIR/.complete-$key"
-    complete() {  # every requirement of clarke-framework resolves from the wheel folder alone
+    WANT="clarke-framework${WHEEL_EXTRAS:+[$WHEEL_EXTRAS]}"   # what the image installs
+    SRC_WANT="$SRC${WHEEL_EXTRAS:+[$WHEEL_EXTRAS]}"
+    complete() {  # every requirement of $WANT resolves from the wheel folder alone
         PIP_BREAK_SYSTEM_PACKAGES=1 "$PY" -m pip install --dry-run --ignore-installed --quiet \
-            --no-index --find-links "$WHEEL_DIR" clarke-framework >/dev/null 2>&1
+            --no-index --find-links "$WHEEL_DIR" "$WANT" >/dev/null 2>&1
     }
     mkdir -p "$WHEEL_DIR"
     rm -f "$WHEEL_DIR"/clarke_framework-*.whl
@@ -236,18 +248,63 @@ else
         how="dependencies up to date; project wheel rebuilt"
     else
         find "$WHEEL_DIR" -mindepth 1 -delete
-        timed "all wheels" "$PY" -m pip wheel --quiet --wheel-dir "$WHEEL_DIR" "$SRC"
+        timed "all wheels" "$PY" -m pip wheel --quiet --wheel-dir "$WHEEL_DIR" "$SRC_WANT"
         how="built all with $PY ($("$PY" --version 2>&1))"
+        STRIP=1
     fi
     if ! complete; then
         echo "[prepare]   wheel folder incomplete; rebuilding all wheels"
         find "$WHEEL_DIR" -mindepth 1 -delete
-        timed "all wheels" "$PY" -m pip wheel --quiet --wheel-dir "$WHEEL_DIR" "$SRC"
-        complete || { echo "prepare.sh: clarke-framework does not resolve from $WHEEL_DIR" >&2; exit 1; }
+        timed "all wheels" "$PY" -m pip wheel --quiet --wheel-dir "$WHEEL_DIR" "$SRC_WANT"
+        complete || { echo "prepare.sh: $WANT does not resolve from $WHEEL_DIR" >&2; exit 1; }
         how="rebuilt all with $PY"
+        STRIP=1
+    fi
+    if [ "${STRIP:-0}" = 1 ]; then
+        command -v strip >/dev/null 2>&1 ||
+            timed "apt-get install binutils" quiet apt-get install -y -qq --no-install-recommends binutils
+        timed "strip shared objects" "$PY" - "$WHEEL_DIR" <<'PYEOF'
+import base64, hashlib, os, subprocess, sys, tempfile, zipfile
+from pathlib import Path
+
+def digest(data: bytes) -> str:
+    return "sha256=" + base64.urlsafe_b64encode(hashlib.sha256(data).digest()).rstrip(b"=").decode()
+
+before = after = 0
+for whl in sorted(Path(sys.argv[1]).glob("*.whl")):
+    with zipfile.ZipFile(whl) as z:
+        infos = z.infolist()
+        data = {i.filename: z.read(i) for i in infos}
+    if any(n.split("/", 1)[0].endswith(".libs") for n in data):
+        continue   # auditwheel grafted libraries and patchelf-edited the objects: leave them
+    sos = [n for n in data if n.endswith(".so") or ".so." in n.rsplit("/", 1)[-1]]
+    if not sos:
+        continue
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in sos:
+            f = Path(tmp, n.replace("/", "__"))
+            f.write_bytes(data[n])
+            subprocess.run(["strip", "--strip-unneeded", str(f)], check=True)
+            before, after = before + len(data[n]), after + f.stat().st_size
+            data[n] = f.read_bytes()
+    record = next(n for n in data if n.endswith(".dist-info/RECORD"))
+    lines = []
+    for line in data[record].decode().splitlines():
+        path = line.rsplit(",", 2)[0]
+        lines.append(f"{path},{digest(data[path])},{len(data[path])}" if path in sos else line)
+    data[record] = ("\n".join(lines) + "\n").encode()
+    tmp_whl = whl.with_suffix(".tmp")
+    with zipfile.ZipFile(tmp_whl, "w", zipfile.ZIP_DEFLATED) as z:
+        for i in infos:
+            z.writestr(i, data[i.filename], compress_type=zipfile.ZIP_DEFLATED)
+    os.replace(tmp_whl, whl)
+print(f"[prepare]   shared objects: {before / 1e6:.1f} MB -> {after / 1e6:.1f} MB")
+PYEOF
+        complete || { echo "prepare.sh: $WANT does not resolve from $WHEEL_DIR after stripping" >&2; exit 1; }
+        how="$how; shared objects stripped"
     fi
     touch "$STAMP"
-    end "$how; $(find "$WHEEL_DIR" -name '*.whl' | wc -l) wheels, $(du -sh "$WHEEL_DIR" | cut -f1)"
+    end "$how; $(find "$WHEEL_DIR" -name '*.whl' | wc -l) wheels for $WANT, $(du -sh "$WHEEL_DIR" | cut -f1)"
 fi
 
 echo "[prepare] done in $(since "$T_ALL") s:"
