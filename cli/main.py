@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 import sys
 
 from common.errors import ClarkeError
@@ -22,8 +23,8 @@ def cmd_simulate(args) -> int:
     """``clarke simulate``: the paper's demonstration offline, recordings, figures and summary."""
     from offline.simulate import run_simulation
 
-    summary = run_simulation(args.out, seed=args.seed, segments=args.segments, mode=args.mode,
-                             robot_file=args.robot, settle_s=args.settle, progress=_out)
+    summary = run_simulation(args.out, seed=args.seed, segment_count=args.segment_count, mode=args.mode,
+                             robot_file=args.robot_file, settle_s=args.settle, progress=_out)
     o = summary["overall"]
     if not o["all_within_limits"]:
         _out("FAILED: a segment exceeded v_max or a_max (see summary.json)")
@@ -35,7 +36,7 @@ def cmd_demo(args) -> int:
     """``clarke demo``: the paper's motion on the networked system (1 or 3 hosts, security off or on)."""
     from offline.demo import run_demo
 
-    summary = run_demo(args.out, seed=args.seed, robot_file=args.robot, settle_s=args.settle,
+    summary = run_demo(args.out, seed=args.seed, robot_file=args.robot_file, settle_s=args.settle,
                        can_interface=args.can_interface, can_channel=args.can_channel, progress=_out,
                        hosts=args.hosts, security=args.security, bus_protocol=args.bus_protocol)
     if not summary["overall"]["all_within_limits"]:
@@ -81,11 +82,20 @@ def cmd_recover(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    """``clarke export``: a recording in Foxglove's schemas (3D scene, tip frames, plots, status)."""
+    from offline.foxglove_export import export_foxglove
+
+    summary = export_foxglove(args.recording, args.foxglove, scene_period_s=args.scene_period)
+    _out(summary.line())
+    return 0
+
+
 def cmd_bench_net(args) -> int:
     """``clarke bench-net``: latency per hop and segments sustained at 1 kHz."""
     from offline.bench_net import run
 
-    counts = tuple(int(x) for x in args.segments.split(","))
+    counts = tuple(int(x) for x in args.segment_counts.split(","))
     results = run(counts, seconds=args.seconds, progress=_out, realtime_priority=args.realtime_priority,
                   only=args.only)
     if args.json:
@@ -103,7 +113,7 @@ def cmd_bench(args) -> int:
 
 
 SERVICES = ("router", "planner", "trajectory", "controller", "encoder", "sim-plant", "recorder", "bridge",
-            "actuator-sim", "drive-sim")
+            "actuator-sim", "drive-sim", "viewer")
 _SERVICE_MODULES = {"bridge": "robot_bridge.bridge", "actuator-sim": "robot_bridge.actuator_service",
                     "drive-sim": "robot_bridge.drive_sim_service"}
 
@@ -260,7 +270,7 @@ def cmd_goto(args) -> int:
 
     settings, robot = load_service_config(_settings_cli(args))
     reply = goto(robot, settings, args.clarke or [], args.arc or [], args.bend or [], args.joints or [],
-                 timeout_s=args.timeout)
+                 timeout_s=args.timeout, project=args.project, say=lambda line: print(line, file=sys.stderr))
     _out(json.dumps(reply, indent=2))
     return 0 if reply.get("ok") else 1
 
@@ -320,33 +330,123 @@ def cmd_certs(args) -> int:
     return 0
 
 
+class _DeprecatedAlias(argparse.Action):
+    """An old spelling of an option, kept for one release: it sets the new option's value and
+    prints one deprecation line on stderr."""
+
+    def __init__(self, option_strings, dest, new: str = "", later: str = "", **kwargs):
+        super().__init__(option_strings, dest, **kwargs)
+        self.new, self.later = new, later
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        warned = getattr(namespace, "_deprecation_warned", set())
+        if option_string not in warned:
+            print(f"{parser.prog}: warning: {option_string} {self.metavar} is deprecated and goes in the next "
+                  f"release: use {self.new} {self.metavar} ({self.later})", file=sys.stderr, flush=True)
+            setattr(namespace, "_deprecation_warned", warned | {option_string})
+        setattr(namespace, self.dest, values)
+
+
+def _deprecated_alias(parser: argparse.ArgumentParser, old: str, dest: str, new: str, metavar: str,
+                      later: str, type=None) -> None:
+    """Add ``old`` as a deprecated spelling of the option ``new`` (stored in ``dest``)."""
+    parser.add_argument(old, dest=dest, action=_DeprecatedAlias, new=new, later=later, metavar=metavar, type=type,
+                        default=argparse.SUPPRESS, help=f"deprecated spelling of {new}")
+
+
+_ROLE = re.compile(r":[a-z]+:`~?([^`<]*?)(?:\s*<[^>]*>)?`")
+
+
+def _plain(text: str | None) -> str | None:
+    """Help text without reStructuredText markup: roles (:func:`x`), ``literals``, `x`, escapes."""
+    if not text:
+        return text
+    text = _ROLE.sub(lambda m: m.group(1), text)
+    return text.replace("``", "").replace("`", "").replace("\\\\", "\\")
+
+
+def _plain_help(parser: argparse.ArgumentParser) -> None:
+    """Every help text, description and subcommand description of ``parser`` as plain text; a
+    subcommand without a description gets the first paragraph of its ``cmd_*`` docstring."""
+    parser.description = _plain(parser.description)
+    for action in parser._actions:
+        action.help = _plain(action.help) if action.help != argparse.SUPPRESS else action.help
+        if isinstance(action, argparse._SubParsersAction):
+            for choice in action._choices_actions:
+                choice.help = _plain(choice.help)
+            for sub in action.choices.values():
+                func = sub.get_default("func")
+                if sub.description is None and func is not None and func.__doc__:
+                    sub.description = func.__doc__.strip().split("\n\n")[0]
+                _plain_help(sub)
+
+
+#: Why an option is not one of a subcommand's, where that is worth saying.
+_NOT_HERE = {("demo", "--segments"): "the demo runs every segment of its robot file; for fewer, give a robot "
+                                     "file with fewer [[segments]] as --robot-file FILE"}
+
+
+def _unrecognized(parser: argparse.ArgumentParser, command: str, extra: list[str]) -> str:
+    """The error for arguments subcommand ``command`` does not know, naming where they belong."""
+    line = "unrecognized arguments: " + " ".join(extra)
+    for word in (w.split("=", 1)[0] for w in extra if w.startswith("--")):
+        if (command, word) in _NOT_HERE:
+            line += f"; {word}: {_NOT_HERE[command, word]}"
+            continue
+        owners = [name for name, sub in _subparsers(parser).items()
+                  if name != command and word in sub._option_string_actions]
+        if owners:
+            line += f"; {word} is an option of clarke {', '.join(owners)}"
+    return line
+
+
+def _subparsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    """The parser of each subcommand, by name."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return dict(action.choices)
+    return {}
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``clarke`` argument parser: one subcommand per ``cmd_*`` function."""
-    p = argparse.ArgumentParser(prog="clarke", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="clarke", description="The clarke command: continuum-robot control in Clarke "
+                                                           "coordinates. clarke <subcommand> --help tells more.")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = p.add_subparsers(dest="command", required=True, metavar="<subcommand>")
     _add_offline_commands(sub)
     _add_service_commands(sub)
     _add_tool_commands(sub)
+    _plain_help(p)
     return p
 
 
 def _add_offline_commands(sub) -> None:
     """Subcommands that run offline or start their own processes: simulate, demo, plot, recover, benches."""
-    s = sub.add_parser("simulate", help="the paper's four-segment demonstration, offline, with figures")
+    s = sub.add_parser("simulate", help="the paper's demonstration (the robot file's segments), offline, with figures")
     s.add_argument("--out", required=True, help="output folder (created)")
     s.add_argument("--seed", type=int, default=0, help="seed of the planner and the sensor noise (default 0)")
-    s.add_argument("--segments", type=int, default=4, help="number of segments (default 4)")
+    s.add_argument("--segment-count", dest="segment_count", type=int, default=None, metavar="N",
+                   help="simulate N segments: the robot file's first N, the last one repeated beyond them "
+                        "(default: the robot file's segments)")
+    _deprecated_alias(s, "--segments", "segment_count", "--segment-count", metavar="N", type=int,
+                      later="--segments will select segments, as in run and status")
     s.add_argument("--mode", choices=("paper", "exact"), default=None,
                    help="trajectory duration: paper eqs. (19)-(21) or exact joint extent (default: robot file)")
-    s.add_argument("--robot", default=None, help="robot file (TOML); default the paper's demo robot")
+    s.add_argument("--robot-file", dest="robot_file", default=None, metavar="FILE",
+                   help="robot file (TOML); default the paper's demo robot")
+    _deprecated_alias(s, "--robot", "robot_file", "--robot-file", metavar="FILE",
+                      later="--robot will name the robot, as in run, status and goto")
     s.add_argument("--settle", type=float, default=2.0, help="seconds simulated after the motion ends")
     s.set_defaults(func=cmd_simulate)
 
     s = sub.add_parser("demo", help="the paper's motion on the networked system: every service its own process")
     s.add_argument("--out", required=True, help="output folder (created)")
     s.add_argument("--seed", type=int, default=0, help="seed of the sampled start, goals and noise (default 0)")
-    s.add_argument("--robot", default=None, help="robot file (TOML); default the paper's demo robot")
+    s.add_argument("--robot-file", dest="robot_file", default=None, metavar="FILE",
+                   help="robot file (TOML); default the paper's demo robot")
+    _deprecated_alias(s, "--robot", "robot_file", "--robot-file", metavar="FILE",
+                      later="--robot will name the robot, as in run, status and goto")
     s.add_argument("--settle", type=float, default=2.0, help="seconds recorded after the motion ends")
     s.add_argument("--can-interface", choices=("virtual", "socketcan"), default="virtual",
                    help="virtual: simulated bus inside the bridge; socketcan: actuator-sim process on --can-channel")
@@ -370,13 +470,23 @@ def _add_offline_commands(sub) -> None:
     s.add_argument("--out", required=True, help="MCAP file to write (complete, with summary and indexes)")
     s.set_defaults(func=cmd_recover)
 
+    s = sub.add_parser("export", help="convert a recording (simulate or demo) into Foxglove schemas, to open in Foxglove")
+    s.add_argument("recording", help="MCAP recording of clarke simulate, clarke demo or clarke run recorder")
+    s.add_argument("--foxglove", required=True, metavar="OUT", help="MCAP file to write, in Foxglove schemas")
+    s.add_argument("--scene-period", type=float, default=None, metavar="S",
+                   help="least time between two 3D scenes [s] (default: the robot's sample time)")
+    s.set_defaults(func=cmd_export)
+
     s = sub.add_parser("bench", help="print the speed of the math and of the simulation")
     s.add_argument("--quick", action="store_true", help="fewer repetitions")
     s.add_argument("--no-pin", action="store_true", help="do not pin to one CPU core")
     s.set_defaults(func=cmd_bench)
 
     s = sub.add_parser("bench-net", help="latency per hop and segments sustained at 1 kHz (real processes)")
-    s.add_argument("--segments", default="1,2,4,8,12", help="segment counts for the 1 kHz runs")
+    s.add_argument("--segment-counts", dest="segment_counts", default="1,2,4,8,12", metavar="N,N,...",
+                   help="segment counts for the 1 kHz runs (default 1,2,4,8,12)")
+    _deprecated_alias(s, "--segments", "segment_counts", "--segment-counts", metavar="N,N,...",
+                      later="--segments will select segments, as in run and status")
     s.add_argument("--seconds", type=float, default=8.0, help="measurement time per run")
     s.add_argument("--json", default=None, help="also write the figures to this file")
     s.add_argument("--only", choices=("all", "bridge"), default="all", help="bridge: only the bridge figures")
@@ -419,7 +529,10 @@ def _add_service_commands(sub) -> None:
     s.add_argument("--bend", nargs=3, action="append", metavar=("SEG", "PHI", "THETA"),
                    help="goal as bending angle [rad] and bending-plane angle [rad] (eq. (12))")
     s.add_argument("--joints", nargs="+", action="append", metavar="SEG J",
-                   help="goal as the segment's joint values [m]: SEG J1 ... Jn")
+                   help="goal as the segment's joint values [m]: SEG J1 ... Jn, summing to zero")
+    s.add_argument("--project", action="store_true",
+                   help="--joints that do not sum to zero: move to the nearest valid values (and say so) "
+                        "instead of refusing them")
     s.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for the planner")
     _add_settings_flags(s)
     s.set_defaults(func=cmd_goto)
@@ -463,7 +576,10 @@ def _add_tool_commands(sub) -> None:
 
 def main(argv=None) -> int:
     """Run the ``clarke`` command; a ClarkeError becomes one line on stderr and exit code 2."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra:   # said by the subcommand's parser, with its usage, not the top-level one's
+        _subparsers(parser)[args.command].error(_unrecognized(parser, args.command, extra))
     if args.command == "certs" and not args.out and not args.print_acl:
         build_parser().error("certs: give --out DIR (or --print-acl ROBOT)")
     from services.log_format import configure

@@ -102,6 +102,10 @@ class Settings:
     sim_corrupt_prob: float = 0.0             # ... probability of a corrupted checksum
     sim_delay_s: float = 0.0                  # ... delay of every feedback frame
     recorder_path: str = "recording.mcap"     # recorder: MCAP file written on the way
+    demo_start_timeout_s: float = 60.0        # clarke demo: wait this long for every service to be live
+    viewer_host: str = "127.0.0.1"            # viewer: the Foxglove WebSocket server's address ...
+    viewer_port: int = 8765                   # ... and port (0: any free port, logged)
+    viewer_scene_rate_hz: float = 30.0        # viewer: at most this many 3D scenes per second
     realtime_priority: int = 0                # > 0: SCHED_FIFO priority of the control threads (Linux)
     log_level: str = "INFO"
 
@@ -160,10 +164,13 @@ FLOAT_RANGES = {
     "sim_delay_s": (0.0, 1.0, False),
     "canopen_startup_timeout_s": (0.0, 3600.0, True),
     "canopen_sdo_timeout_s": (0.0, 60.0, True),
+    "demo_start_timeout_s": (0.0, 3600.0, True),
+    "viewer_scene_rate_hz": (0.0, 1000.0, True),
 }
 #: Ranges ``(low, high)`` of the integer settings (``None``: unbounded).
 INT_RANGES = {"planner_seed": (0, None), "plant_seed": (0, None), "encoder_n": (3, 256),
-              "can_robot_id": (-1, 255), "realtime_priority": (0, 99)}
+              "can_robot_id": (-1, 255), "realtime_priority": (0, 99),
+              "viewer_port": (0, 65535)}
 #: Settings that take one of a few words.
 CHOICES = {"zenoh_mode": ZENOH_MODES, "planner_source": ("command", "sampler"), "encoder_target": ("goal", "desired"),
            "can_interface": ("virtual", "socketcan"), "security": ("off", "on"),

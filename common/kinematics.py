@@ -108,13 +108,25 @@ def chain_backbone(rho_bar, distance_m, length_m, points_per_segment: int = 20):
     tip : ndarray, shape (4, 4)
         Homogeneous tip pose in the base frame.
     """
+    points, tips = chain_shape(rho_bar, distance_m, length_m, points_per_segment)
+    return points, tips[-1]
+
+
+def chain_shape(rho_bar, distance_m, length_m, points_per_segment: int = 20):
+    """Backbone points and the tip pose of every segment, in the base frame.
+
+    Same parameters as :func:`chain_backbone`. Returns ``points`` of shape
+    ``(S, points_per_segment, 3)`` [m] and ``tips`` of shape ``(S, 4, 4)``: segment ``i``'s tip
+    frame, which is the base frame of segment ``i + 1``.
+    """
     if points_per_segment < 2:
         raise ValidationError(f"points_per_segment must be >= 2, got {points_per_segment}")
     T = segment_transforms(rho_bar, distance_m, length_m, np.linspace(0.0, 1.0, points_per_segment))
     base = np.eye(4)
     points = np.empty(T.shape[:2] + (3,))
+    tips = np.empty((T.shape[0], 4, 4))
     for i in range(T.shape[0]):
         world = base @ T[i]
         points[i] = world[:, :3, 3]
-        base = world[-1]
-    return points, base
+        base = tips[i] = world[-1]
+    return points, tips

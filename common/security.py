@@ -89,7 +89,8 @@ ROLES: dict[str, Role] = {
     "operator": Role(subscribe=("**",), ask=("planner/goto", "actuator-sim/faults", "drive-sim/faults",
                                                          "bridge/reset-faults", "description"), service=False,
                      doc="a person or tool that sends gotos, fault requests and fault resets"),
-    "viewer": Role(subscribe=("**",), service=False, doc="read-only: subscribes and lists live services (clarke status)"),
+    "viewer": Role(subscribe=("**",), doc="read-only: subscribes and lists live services (clarke status); "
+                                          "as `clarke run viewer`, the live Foxglove view"),
 }
 
 #: The user a service runs as, where it differs from the service's name.
@@ -225,14 +226,16 @@ def _needs_tls(endpoints) -> bool:
     return any(str(e).startswith(("tls/", "quic/")) for e in endpoints)
 
 
-def session_security(settings, role: str, robot: str) -> dict:
+def session_security(settings, role: str, robot: str, as_service: bool = True) -> dict:
     """Zenoh configuration paths and values that the security profile adds for ``role`` (``{}`` when off).
 
     A router gets the users' dictionary, the access control of :func:`acl` and, for its TLS
     endpoints, its certificate for both listening and connecting. Anything else becomes a
     client that listens on nothing and authenticates with its credentials file, which must
     belong to its role when it is a service (a controller running as ``bridge`` would only see
-    its messages dropped by the router, silently).
+    its messages dropped by the router, silently). ``as_service=False``: a tool's session
+    (``clarke status``, ``clarke health`` in a service's container), which may use any user's
+    credentials and gets that user's rights.
     """
     if settings.security != "on":
         return {}
@@ -260,7 +263,7 @@ def session_security(settings, role: str, robot: str) -> dict:
     if user is None:
         raise ConfigError(f"security on: {role} needs security_credentials_file (its `user:password` file, "
                           f"mode 0600); `clarke certs --out DIR` writes users/<role>.cred")
-    if role in ROLES and ROLES[role].service and user != role:
+    if as_service and role in ROLES and ROLES[role].service and user != role:
         raise ConfigError(f"security_credentials_file {settings.security_credentials_file}: user {user!r}, but this "
                           f"process runs as role {role!r}; give it users/{role}.cred")
     out["mode"] = "client"

@@ -22,12 +22,13 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import socket
 import time
 from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
-from common.config import Settings
+from common.config import Settings, load_settings
 from common.drives import check_drives_fit
 from common.errors import ClarkeError
 from common.robot import load_robot
@@ -35,33 +36,97 @@ from common.simulation import plan_demo_motion, simulate
 from robot_bridge.frames import check_robot_fits_protocol
 
 from services.goto import goto
-from services.status import collect_status
+from services.status import LiveWatch, collect_status
 
 from . import figures
 from .deploy import (HostsPlacement, Placement, Procs, free_port, live_services, prepare_security, run_tool,
                      status_report)
+from .foxglove_export import export_beside
 from .hosts import Hosts
 from .recording import read_recording, write_simulation
 from .summary import format_table, summarize
 
 
-def _wait_services(robot, settings, names: list[str], timeout: float, procs: Procs, progress,
-                   env: dict | None = None) -> None:
-    """Wait until every named service has a liveliness token (what ``clarke status`` reads)."""
-    from services.status import collect_status
+#: Seconds between two looks at the live services while the demo waits for them, and between
+#: two "waiting for" lines that say the same.
+WAIT_POLL_S, WAIT_REPEAT_S = 0.25, 5.0
 
+
+def _wait_services(names: list[str], timeout: float, procs: Procs, progress, live) -> None:
+    """Wait until every named service is live (``live()``: the names live now), at most ``timeout`` s.
+
+    Raises ClarkeError naming the services still missing (and the setting that gives more time),
+    or the process that ended meanwhile (``procs.check``).
+    """
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+    said, said_at = None, 0.0
+    while True:
         procs.check()
-        if env is not None:   # through `clarke status` on the viewer's host, as the viewer
-            live = live_services(procs.placement, env)
-        else:
-            live = {s["service"] for s in collect_status(robot, settings, wait_s=0.5)["services"]}
-        missing = [n for n in names if n not in live]
+        now_live = live()
+        missing = [n for n in names if n not in now_live]
         if not missing:
             return
-        progress(f"  waiting for {', '.join(missing)}")
-    raise ClarkeError(f"services not live after {timeout} s: {names}")
+        now = time.monotonic()
+        if now >= deadline:
+            raise ClarkeError(f"{', '.join(missing)} not live after {timeout:g} s (demo_start_timeout_s; on a slow "
+                              f"machine set CLARKE_DEMO_START_TIMEOUT_S or [services] demo_start_timeout_s higher); "
+                              f"see {', '.join(f'{n}.log' for n in missing)} in the output folder")
+        if missing != said or now - said_at >= WAIT_REPEAT_S:
+            progress(f"  waiting for {', '.join(missing)}")
+            said, said_at = missing, now
+        time.sleep(min(WAIT_POLL_S, max(deadline - now, 0.0)))
+
+
+def _tool_live(placement, env: dict):
+    """``live()`` through ``clarke status`` on the viewer's host, as the viewer: the services seen so
+    far (a service that ends is caught by ``Procs.check``, not here)."""
+    seen: set[str] = set()
+
+    def live() -> set[str]:
+        seen.update(live_services(placement, env))
+        return seen
+    return live
+
+
+class _LoopbackLive:
+    """``live()`` on one host: a :class:`~services.status.LiveWatch` opened once the router accepts
+    connections (a session opened before that retries its connect only every few seconds)."""
+
+    def __init__(self, robot, settings: Settings):
+        self.robot, self.settings = robot, settings
+        self.watch: LiveWatch | None = None
+
+    def __call__(self) -> set[str]:
+        if self.watch is None:
+            if not all(_accepts(e) for e in self.settings.zenoh_connect):
+                return set()
+            self.watch = LiveWatch(self.robot, self.settings).__enter__()
+        return self.watch.live()
+
+    def close(self) -> None:
+        if self.watch is not None:
+            self.watch.__exit__(None, None, None)
+
+
+def _accepts(endpoint: str) -> bool:
+    """Whether a ``tcp/<host>:<port>`` endpoint accepts a connection now (other protocols: assumed)."""
+    protocol, _, address = endpoint.partition("/")
+    host, _, port = address.rpartition(":")
+    if protocol != "tcp" or not port.isdigit():
+        return True
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=0.2):
+            return True
+    except OSError:
+        return False
+
+
+def _progress_line(elapsed_s: float, duration_s: float, settle_s: float) -> str:
+    """The progress line while the demo runs: the motion's time, then the settle time after it."""
+    if elapsed_s < duration_s:
+        return f"  moving: {elapsed_s:5.1f} / {duration_s:.1f} s of motion (then {settle_s:.1f} s settle)"
+    return (f"  settling: {min(elapsed_s - duration_s, settle_s):5.1f} / {settle_s:.1f} s "
+            f"after the {duration_s:.1f} s motion")
 
 
 def _check_choices(hosts: int, security: str) -> None:
@@ -152,8 +217,10 @@ def _write_outputs(out: Path, robot, motion, seed: int, mode: str, settle_s: flo
     summary["overall"].update(bus_log=str(bus_log), rejected_in_recording=closed.rejected, **extra)
     summary["services"] = (report or {}).get("services", [])
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    foxglove = export_beside(recording, out, progress)
     progress(format_table(summary))
-    progress("wrote " + ", ".join(p.name for p in paths) + f", summary.json, {recording.name}, {bus_log.name} to {out}")
+    progress("wrote " + ", ".join(p.name for p in paths) + f", summary.json, {recording.name}, {bus_log.name}"
+             + (f", {foxglove.name}" if foxglove else "") + f" to {out}")
     return summary
 
 
@@ -174,6 +241,8 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
     if bus_protocol not in ("clarke", "canopen"):
         raise ClarkeError(f"--bus-protocol must be clarke or canopen, got {bus_protocol!r}")
     robot = load_robot(robot_file)
+    # The demo's own setting, from the environment and the robot file like the services' (checked).
+    start_timeout_s = load_settings({"robot_file": robot_file})[0].demo_start_timeout_s
     # Before any process starts: the bridge would refuse it.
     if bus_protocol == "canopen":
         check_drives_fit(robot)
@@ -201,11 +270,18 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
             progress("started " + ", ".join(p for p, _ in procs.procs) + "; waiting until all are live")
             tools = env if (net is not None or security_dir is not None) else None
             settings = replace(Settings(), zenoh_connect=(placement.endpoint,))
-            _wait_services(robot, settings, names, 60.0, procs, progress, env=tools)
+            with contextlib.ExitStack() as watching:
+                if tools is None:
+                    live = _LoopbackLive(robot, settings)
+                    watching.callback(live.close)
+                else:
+                    live = _tool_live(placement, tools)
+                _wait_services(names, start_timeout_s, procs, progress, live)
             progress(f"all live after {time.monotonic() - t_start:.1f} s; holding the start configuration for 1 s")
             time.sleep(1.0)
             duration = _send_goals(robot, settings, motion, placement, env, tools)["duration"]
-            progress(f"goals sent: synchronized duration {duration:.3f} s (offline plan: {motion.trajectory.duration_s:.3f} s)")
+            progress(f"goals sent: synchronized duration {duration:.3f} s (offline plan: {motion.trajectory.duration_s:.3f} s); "
+                     f"recording the motion, then {settle_s:g} s of settling")
             t_end = time.monotonic() + duration + settle_s + 0.1
             if during_motion is not None:
                 during_motion(SimpleNamespace(net=net, procs=procs, placement=placement, duration=duration,
@@ -213,7 +289,7 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
             while time.monotonic() < t_end:
                 procs.check()
                 left = t_end - time.monotonic()
-                progress(f"  moving: {max(0.0, duration + settle_s - left):5.1f} / {duration + settle_s:.1f} s")
+                progress(_progress_line(max(0.0, duration + settle_s - left), duration, settle_s))
                 time.sleep(min(1.0, max(left, 0.0)))
             report = collect_status(robot, settings, wait_s=1.0) if tools is None else \
                 status_report(placement, env, wait_s=1.0)

@@ -18,6 +18,12 @@ numbered as in the keys ``clarke/<robot>/<segment>/<kind>``, from 0 at the base.
 shown in mm, times in s.
 
 The module selects the non-interactive ``Agg`` backend on import, so it works headless.
+
+matplotlib is an optional extra (``pip install 'clarke-framework[figures]'``; ``bin/clarke``'s
+venv has it, the service image does not). Without it, importing this module raises
+:class:`FiguresUnavailable`, a :class:`~common.errors.ClarkeError` (so ``clarke plot``,
+``simulate`` and ``demo`` stop with one line naming the extra, exit code 2) that is also an
+:class:`ImportError`. Nothing of ``services/`` or ``robot_bridge/`` imports this module.
 """
 
 from __future__ import annotations
@@ -26,14 +32,27 @@ import logging
 import math
 from pathlib import Path
 
-import matplotlib
+from common.errors import ClarkeError, ValidationError
+
+#: How to get what this module needs, as the error says it.
+FIGURES_EXTRA_HINT = "pip install 'clarke-framework[figures]'"
+
+
+class FiguresUnavailable(ClarkeError, ImportError):
+    """matplotlib, of the optional extra ``figures``, is not installed."""
+
+
+try:
+    import matplotlib
+except ModuleNotFoundError as exc:
+    raise FiguresUnavailable(f"the figures need matplotlib, which is not installed (no module {exc.name!r}); "
+                             f"install the extra: {FIGURES_EXTRA_HINT}", name=exc.name) from None
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-from common.errors import ClarkeError, ValidationError  # noqa: E402
 from common.kinematics import chain_backbone  # noqa: E402
 from offline.recording import Recording, Stream, read_recording  # noqa: E402
 
@@ -105,9 +124,25 @@ def _time_s(stream: Stream, start_ns: int) -> np.ndarray:
     return (stream.stamp_ns - start_ns) * 1e-9
 
 
-def _title(rec: Recording, what: str) -> str:
-    loop = rec.run_info.get("loop")
-    return f"{what} (robot {rec.robot.name!r}" + (f", {loop} loop)" if loop else ")")
+def _title(rec: Recording, what: str, loop: bool = True) -> str:
+    """``what (robot 'name', closed loop)``; ``loop=False`` for what does not depend on the loop (the plan)."""
+    kind = rec.run_info.get("loop") if loop else None
+    return f"{what} (robot {rec.robot.name!r}" + (f", {kind} loop)" if kind else ")")
+
+
+#: Fig. 9 shows at most this much of a networked run's hold before the motion [s] (the demo
+#: holds its start configuration for 1 s before it sends the goals).
+HOLD_SHOWN_S = 1.0
+
+
+def _time_limits(series: list[list[dict]]) -> tuple[float, float]:
+    """One time range [s] for every panel of Fig. 9: from the earliest sample (but at most
+    :data:`HOLD_SHOWN_S` before the motion's start) to the latest, over every recording."""
+    items = [d for s in series for d in s]
+    lo = min(min(float(d[k][0]) for k in ("t_desired", "t_measured") if len(d[k])) for d in items)
+    hi = max(max(float(d[k][-1]) for k in ("t_desired", "t_measured") if len(d[k])) for d in items)
+    lo = max(lo, -HOLD_SHOWN_S)
+    return (lo, hi) if hi > lo else (lo, lo + 1.0)
 
 
 def _save(fig, path) -> Path:
@@ -181,7 +216,7 @@ def figure_clarke(rec: Recording, path) -> Path:
         ax.set_ylabel(label)
         ax.grid(True, lw=0.4, alpha=0.5)
     axes[-1].set_xlabel("time [s]")
-    axes[0].set_title(_title(rec, "Planned trajectory in Clarke coordinates"))
+    axes[0].set_title(_title(rec, "Planned trajectory in Clarke coordinates", loop=False))
     fig.legend(*axes[0].get_legend_handles_labels(), loc="outside right upper", fontsize=8)
     return _save(fig, path)
 
@@ -264,8 +299,11 @@ def figure_tracking(closed: Recording, open_loop: Recording | None, path) -> Pat
     a_max = robot.framework.a_max_m_s2 * MM_PER_M
 
     row_height = min(2.2, max(1.5, 11.0 / S))             # [in]; many segments squeeze the rows
-    fig, axes = plt.subplots(S, 4, sharex="col", squeeze=False, figsize=(14.0, 1.0 + row_height * S),
+    # One time axis for every column: the open-loop model of a networked run starts at the
+    # motion, its recording with the services' start-up (limits: _time_limits).
+    fig, axes = plt.subplots(S, 4, sharex=True, squeeze=False, figsize=(14.0, 1.0 + row_height * S),
                              layout="constrained")
+    axes[0, 0].set_xlim(*_time_limits([closed_series] + ([open_series] if open_series is not None else [])))
     titles = ("desired vs open loop", "desired vs closed loop", "joint velocity (desired)",
               "joint acceleration (desired)")
     for c, title in enumerate(titles):
@@ -278,7 +316,7 @@ def figure_tracking(closed: Recording, open_loop: Recording | None, path) -> Pat
             if series is None:
                 ax.text(0.5, 0.5, "no open-loop recording", transform=ax.transAxes,
                         ha="center", va="center", color="0.4")
-                ax.set_xticks([])
+                ax.tick_params(labelbottom=False, labelleft=False, length=0)   # x ticks are shared
                 ax.set_yticks([])
                 continue
             d = series[s]

@@ -313,6 +313,38 @@ class Recording:
         return min(stamps)
 
 
+@dataclass
+class RawRecording:
+    """A recording's robot, run metadata and raw ``(topic, mcap Message)`` pairs in log-time order."""
+
+    robot: RobotConfig
+    run_info: dict[str, str]
+    messages: list[tuple[str, Message]]
+    truncated: bool = False
+    problem: str = ""
+
+
+def _load(path: str | Path) -> tuple[RobotConfig, dict[str, str], _Content]:
+    path = Path(path)
+    if not path.is_file():
+        raise ClarkeError(f"no such recording: {path}")
+    with open(path, "rb") as f:
+        size = path.stat().st_size
+        check_mcap_start(f, path, size)
+        content = (_read_indexed(f) if has_intact_summary(f, size) else None) or _read_stream(f, size)
+    robot, run_info = _robot_of(content.metadata, path, content)
+    return robot, run_info, content
+
+
+def read_raw(path: str | Path) -> RawRecording:
+    """Every message of a recording as stored (any topic, not decoded), complete or cut short.
+
+    Raises ClarkeError like :func:`read_recording`.
+    """
+    robot, run_info, content = _load(path)
+    return RawRecording(robot, run_info, content.messages, content.truncated, content.problem)
+
+
 def read_recording(path: str | Path) -> Recording:
     """Read an MCAP recording of ``clarke/<robot>/<segment>/<kind>`` topics, complete or cut short.
 
@@ -326,14 +358,7 @@ def read_recording(path: str | Path) -> Recording:
     ClarkeError
         The file is missing, empty, not MCAP, or has no intact ``clarke.robot`` metadata.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise ClarkeError(f"no such recording: {path}")
-    with open(path, "rb") as f:
-        size = path.stat().st_size
-        check_mcap_start(f, path, size)
-        content = (_read_indexed(f) if has_intact_summary(f, size) else None) or _read_stream(f, size)
-    robot, run_info = _robot_of(content.metadata, path, content)
+    robot, run_info, content = _load(path)
     rows: dict[tuple[int, str], list] = {}
     rejected: dict[str, int] = {}
     for topic, message in content.messages:

@@ -15,22 +15,28 @@ from common.robot import load_robot
 from common.simulation import plan_demo_motion, simulate
 
 from . import figures
+from .foxglove_export import export_beside
 from .recording import read_recording, write_simulation
 from .summary import format_table, summarize
 
 log = logging.getLogger(__name__)
 
 
-def run_simulation(out_dir: str | Path, seed: int = 0, segments: int = 4, mode: str | None = None,
+def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None = None, mode: str | None = None,
                    robot_file: str | Path | None = None, settle_s: float = 2.0,
                    progress=lambda line: None) -> dict:
     """Simulate, record, plot and summarize; returns the summary dict.
 
-    ``progress`` receives one human-readable line per stage.
+    ``segment_count``: simulate that many segments (the robot file's first ones, the last one
+    repeated beyond them); default, the robot file's segments. ``progress`` receives one
+    human-readable line per stage.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    robot = load_robot(robot_file).with_segment_count(segments)
+    robot = load_robot(robot_file)
+    if segment_count is not None:
+        robot = robot.with_segment_count(segment_count)
+    segments = len(robot.segments)
     mode = mode or robot.framework.trajectory_mode
     motion = plan_demo_motion(robot, seed, mode)
     progress(f"planned {segments} segments (seed {seed}, mode {mode}): own durations "
@@ -49,6 +55,7 @@ def run_simulation(out_dir: str | Path, seed: int = 0, segments: int = 4, mode: 
         count = write_simulation(path, res, info)
         progress(f"recorded {count} messages to {path} in {(time.perf_counter() - t) * 1e3:.0f} ms")
         results[loop] = res
+    export_beside(out / "closed_loop.mcap", out, progress)
     closed, open_loop = read_recording(out / "closed_loop.mcap"), read_recording(out / "open_loop.mcap")
     t = time.perf_counter()
     paths = figures.draw_all(closed, out, open_loop=open_loop)

@@ -118,6 +118,10 @@ class _Segment:
 
 class Bridge:
     """Commands to frame sets (limits, gate, freshness), feedback to measurements; wires the parts."""
+
+    #: The node monitor does not count the bridge's own pauses as silence (node_monitor.py).
+    COMPENSATE_STALLS = True
+
     def __init__(self, svc: Service, robot: RobotConfig, settings: Settings, segments: list[int], bus: CanBus):
         self.svc, self.robot, self.settings, self.segments, self.bus = svc, robot, settings, segments, bus
         self.robot_id = settings.robot_id
@@ -131,7 +135,8 @@ class Bridge:
                         for s in segments}
         self.seg = {s: _Segment(robot.segments[s].n) for s in segments}
         self.monitor = NodeMonitor([(s, j) for s in segments for j in range(robot.segments[s].n)],
-                                   settings.heartbeat_period_s, svc.stats, svc.log)
+                                   settings.heartbeat_period_s, svc.stats, svc.log,
+                                   tick_period_s=self.sample_time_s if self.COMPENSATE_STALLS else None)
         self.out = {s: svc.publisher(keys.segment_key(robot.name, s, "measured"), "measured") for s in segments}
         self.frames_sent = 0
         self.tat_s = {s: -float("inf") for s in segments}   # see _due_s
@@ -305,8 +310,8 @@ class Bridge:
     def watchdog(self) -> None:
         """Hold segments without commands, let the monitor detect silent nodes; runs every sample."""
         t = time.monotonic()
-        self.monitor.start(t)  # the start-up grace counts from the first tick, when the bus is up
         with self.lock:
+            self.monitor.start(t)  # the start-up grace counts from the first tick, when the bus is up
             for s, seg in self.seg.items():
                 last = seg.last_command_s
                 if last is None or t - last <= self.settings.command_timeout_s:
@@ -319,7 +324,7 @@ class Bridge:
                                          s, self.settings.command_timeout_s * 1e3)
                 if self.limiter[s].last_clarke is not None:
                     seg.hold_pending = True
-            self.monitor.tick(self.monitor_now(t))
+            self.monitor.tick(self.monitor_now(t), ticked_s=t)
             status = []
             holding = [s for s in self.segments if self.seg[s].holding]
             if holding:

@@ -42,6 +42,9 @@ from .can_ids import Frame
 class CanopenBridge(Bridge):
     """The bridge with CiA 402 drives as its hardware side."""
 
+    #: Its heartbeat supervision keeps its own rules (monitor_now, forget_startup_heartbeats).
+    COMPENSATE_STALLS = False
+
     def __init__(self, svc: Service, robot: RobotConfig, settings: Settings, segments: list[int], bus: CanBus):
         """As :class:`Bridge`; the drives of ``segments`` come from the robot file's drive tables."""
         super().__init__(svc, robot, settings, segments, bus)

@@ -36,8 +36,50 @@ def _floats(values, what: str) -> list[float]:
     return out
 
 
-def goals_from_args(robot: RobotConfig, clarke, arc, bend, joints) -> dict[int, list[float]]:
-    """Convert every form of goal to Clarke coordinates [m] (eqs. (5), (9), (12))."""
+#: Joint values given to ``--joints`` may sum to this much [m] (1 um, far below the sensor
+#: noise): rounding of printed values, not a different goal.
+JOINTS_TOLERANCE_M = 1e-6
+
+
+def joint_goal(robot: RobotConfig, s: int, values: list[float], project: bool = False, say=None) -> np.ndarray:
+    """Segment ``s``'s goal in Clarke coordinates from its joint values [m] (eq. (5)).
+
+    The joint values of a displacement-actuated segment sum to zero (with equally spaced joints
+    at one distance, eq. (1); in general, to the sum of the valid values nearest to them). Values
+    that do not (by more than :data:`JOINTS_TOLERANCE_M`) are refused with a ClarkeError naming their sum,
+    unless ``project``: then they are encoded anyway (eq. (5), the least-squares fit, which
+    drops the sum) and ``say`` gets a line naming the sum and the values the goal stands for.
+    Values that sum to zero but are no decoded Clarke coordinates (a segment of more than three
+    joints has only two degrees of freedom) are encoded likewise, and ``say`` gets that line too.
+    """
+    layout = robot.segments[s].layout
+    rho = np.array(values, dtype=float)
+    clarke = layout.clarke_from_joints(rho)
+    nearest = layout.joints_from_clarke(clarke)
+    total, valid = float(rho.sum()), float(nearest.sum())
+    near = " ".join(f"{x:.6g}" for x in nearest)
+    off_mm = float(np.abs(rho - nearest).max()) * 1e3
+    if abs(total - valid) > JOINTS_TOLERANCE_M:
+        should = "0" if abs(valid) <= JOINTS_TOLERANCE_M else f"{valid:.6g} m (the sum of the nearest valid values)"
+        if not project:
+            raise ClarkeError(f"--joints for segment {s}: {' '.join(f'{x:g}' for x in rho)} sum to {total:.6g} m, "
+                              f"not {should} (the joint values of a segment are displacements that sum to zero); "
+                              f"add --project to move to the nearest valid values, {near}")
+        if say is not None:
+            say(f"goto: --joints for segment {s} sum to {total:.6g} m, not {should}: projected to {near} "
+                f"(moved up to {off_mm:.3g} mm)")
+    elif off_mm > JOINTS_TOLERANCE_M * 1e3 and say is not None:
+        say(f"goto: --joints for segment {s} are not reachable exactly by its {layout.n} joints (two degrees of "
+            f"freedom): the goal is the nearest, {near} (up to {off_mm:.3g} mm away)")
+    return clarke
+
+
+def goals_from_args(robot: RobotConfig, clarke, arc, bend, joints, project: bool = False,
+                    say=None) -> dict[int, list[float]]:
+    """Convert every form of goal to Clarke coordinates [m] (eqs. (5), (9), (12)).
+
+    ``project``, ``say``: for ``--joints`` that are not a displacement of the segment (see :func:`joint_goal`).
+    """
     goals: dict[int, list[float]] = {}
 
     def add(s, g):
@@ -64,7 +106,7 @@ def goals_from_args(robot: RobotConfig, clarke, arc, bend, joints) -> dict[int, 
         vals = _floats(item[1:], "--joints values")
         if len(vals) != n:
             raise ClarkeError(f"segment {s} has {n} joints, --joints gave {len(vals)} values")
-        add(s, robot.segments[s].layout.clarke_from_joints(np.array(vals)))
+        add(s, joint_goal(robot, s, vals, project, say))
     if not goals:
         raise ClarkeError("give at least one goal: --clarke, --arc, --bend or --joints")
     return goals
@@ -87,9 +129,13 @@ def ask(settings: Settings, robot: RobotConfig, key: str, payload: bytes, timeou
     return None
 
 
-def goto(robot: RobotConfig, settings: Settings, clarke, arc, bend, joints, timeout_s: float = 2.0) -> dict:
-    """Send one request to the planner and return its reply (``ok``, ``duration``, ...)."""
-    goals = goals_from_args(robot, clarke, arc, bend, joints)
+def goto(robot: RobotConfig, settings: Settings, clarke, arc, bend, joints, timeout_s: float = 2.0,
+         project: bool = False, say=None) -> dict:
+    """Send one request to the planner and return its reply (``ok``, ``duration``, ...).
+
+    ``project``, ``say``: for ``--joints`` that are not a displacement (:func:`joint_goal`).
+    """
+    goals = goals_from_args(robot, clarke, arc, bend, joints, project, say)
     request = msgpack.packb({"v": 1, "goals": {str(s): g for s, g in goals.items()}}, use_bin_type=True)
     key = keys.planner_request_key(robot.name)
     answer = ask(settings, robot, key, request, timeout_s)

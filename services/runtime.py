@@ -91,7 +91,7 @@ class Service:
         if self._handle_signals:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 signal.signal(sig, self._on_signal)
-        self.session = open_session(self.settings, role_of(self.name), self.robot.name)
+        self.session = open_session(self.settings, role_of(self.name), self.robot.name, as_service=True)
         # <host>-<pid>-<session>: unique even for containers that share a host name and PID 1.
         self.instance = instance_id(self.session)
         try:

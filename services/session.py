@@ -20,12 +20,13 @@ from common.config import Settings
 from common.errors import ConfigError
 
 
-def zenoh_config(settings: Settings, role: str = "viewer", robot: str = "*") -> zenoh.Config:
+def zenoh_config(settings: Settings, role: str = "viewer", robot: str = "*", as_service: bool = False) -> zenoh.Config:
     """A Zenoh config from the settings: optional JSON5 file, then mode and endpoints, multicast off.
 
     With ``security = "on"`` the profile of :func:`common.security.session_security` for
     ``role`` goes on top (client mode, credentials, TLS; a router's users and access control
-    for ``robot``).
+    for ``robot``). ``as_service``: the session of a service of that role (its credentials must
+    be the role's own), not of a tool such as ``clarke status`` that may use any user's.
     """
     from common.security import session_security
 
@@ -41,7 +42,7 @@ def zenoh_config(settings: Settings, role: str = "viewer", robot: str = "*") -> 
     # A client listens on nothing: everything it exchanges passes its router.
     conf.insert_json5("listen/endpoints", _json_list(() if settings.zenoh_mode == "client" else settings.zenoh_listen))
     conf.insert_json5("scouting/multicast/enabled", "true" if settings.zenoh_multicast_scouting else "false")
-    extra = session_security(settings, role, robot)
+    extra = session_security(settings, role, robot, as_service=as_service)
     if extra:
         # A client waits this long for its router at start-up, then fails (a refused password
         # too); once connected it reconnects by itself.
@@ -61,7 +62,7 @@ def instance_prefix(pid: int | None = None) -> str:
     return f"{host}-{os.getpid() if pid is None else pid}-"
 
 
-def open_session(settings: Settings, role: str = "viewer", robot: str = "*") -> zenoh.Session:
+def open_session(settings: Settings, role: str = "viewer", robot: str = "*", as_service: bool = False) -> zenoh.Session:
     """Open the session of ``settings`` (as ``role`` under the security profile); a failure is a one-line ConfigError.
 
     The error names the endpoint, the setting and the holder of a busy port.
@@ -70,7 +71,7 @@ def open_session(settings: Settings, role: str = "viewer", robot: str = "*") -> 
 
     zenoh.init_log_from_env_or("error")
     try:
-        conf = zenoh_config(settings, role, robot)
+        conf = zenoh_config(settings, role, robot, as_service=as_service)
     except ConfigError as exc:
         raise ConfigError(without_locations(str(exc))) from None
     try:

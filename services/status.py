@@ -10,14 +10,45 @@ import zenoh
 
 from common import keys
 from common.config import Settings
-from common.errors import ValidationError
+from common.errors import ClarkeError, ValidationError
 from common.robot import RobotConfig
 
 from .session import instance_prefix, open_session
 
 
+#: How long ``clarke status`` waits at least for a router or peer to answer before it says it cannot reach one [s].
+CONNECT_WAIT_S = 1.0
+
+
+class Unreachable(ClarkeError):
+    """No router or peer answered at the session's connect endpoints."""
+
+
+def _connected(session) -> bool:
+    """Whether the session has a router or a peer."""
+    info = session.info
+    return bool(list(info.routers_zid()) or list(info.peers_zid()))
+
+
+def unreachable_message(settings: Settings, waited_s: float) -> str:
+    """``cannot reach <endpoints> ...``: what status says when nothing answered."""
+    where = ", ".join(settings.zenoh_connect) or "no endpoint (zenoh_connect is empty)"
+    return (f"cannot reach {where} (zenoh_connect, {settings.zenoh_mode} mode): no router or peer answered within "
+            f"{waited_s:.1f} s; is `clarke run router` running there?")
+
+
 def collect_status(robot: RobotConfig, settings: Settings, wait_s: float | None = None) -> dict:
-    """Liveliness tokens plus one round of stats messages (``wait_s``, default 1.5 stats periods)."""
+    """Liveliness tokens plus one round of stats messages (``wait_s``, default 1.5 stats periods).
+
+    Only the services of ``settings.segments`` are reported (with those that serve no segment
+    of their own, the router and the recorder); ``by_segment`` lists only those segments.
+
+    Raises
+    ------
+    Unreachable
+        No router or peer answered at ``settings.zenoh_connect`` (waited at least
+        :data:`CONNECT_WAIT_S`).
+    """
     wait_s = 1.5 * settings.stats_period_s if wait_s is None else wait_s
     stats: dict[str, dict] = {}
     lock = threading.Lock()
@@ -45,11 +76,24 @@ def collect_status(robot: RobotConfig, settings: Settings, wait_s: float | None 
         live_sub = session.liveliness().declare_subscriber(keys.liveliness_pattern(robot.name), on_token,
                                                            history=True)
         sub = session.declare_subscriber(keys.stats_pattern(robot.name), on_stats)
+        t0 = time.monotonic()
         try:
             time.sleep(wait_s)
+            while not _connected(session) and time.monotonic() - t0 < CONNECT_WAIT_S:
+                time.sleep(0.05)
+            connected = _connected(session)
         finally:
             sub.undeclare()
             live_sub.undeclare()
+    if not connected and not any(tokens.values()):
+        raise Unreachable(unreachable_message(settings, time.monotonic() - t0))
+    return build_report(robot, settings, tokens, stats)
+
+
+def build_report(robot: RobotConfig, settings: Settings, tokens: dict[str, bool], stats: dict[str, dict]) -> dict:
+    """The report of :func:`collect_status` from what it gathered: the liveliness keys (present or
+    gone) and the last stats message per ``service/instance``; only ``settings.segments``."""
+    selected = set(settings.segment_indices(len(robot.segments)))
     alive = []
     for key, present in tokens.items():
         parsed = _liveliness(key) if present else None
@@ -57,17 +101,69 @@ def collect_status(robot: RobotConfig, settings: Settings, wait_s: float | None 
             _robot, service, segments, instance = parsed
             alive.append({"service": service, "segments": segments, "instance": instance})
     services = []
+    by_segment: dict[str, list[str]] = {}
     for a in sorted(alive, key=lambda x: (x["service"], x["instance"])):
         st = stats.get(f"{a['service']}/{a['instance']}", {})
-        services.append({**a, "status": st.get("status", "no stats yet"), "stats": st})
-    by_segment: dict[str, list[str]] = {}
-    for entry in services:
-        segs = entry["stats"].get("segments")
+        segs = st.get("segments")
         if segs is None:
-            segs = keys.expand_segments(entry["segments"])
+            try:
+                segs = keys.expand_segments(a["segments"])
+            except ValueError:
+                segs = []
+        if segs and not selected & set(segs):
+            continue    # serves only segments not asked for
+        services.append({**a, "status": st.get("status", "no stats yet"), "stats": st})
         for s in segs:
-            by_segment.setdefault(str(s), []).append(entry["service"])
-    return {"robot": robot.name, "services": services, "by_segment": by_segment, "stamp": time.time_ns()}
+            if s in selected:
+                by_segment.setdefault(str(s), []).append(a["service"])
+    return {"robot": robot.name, "connect": list(settings.zenoh_connect), "segments": sorted(selected),
+            "all_segments": len(selected) == len(robot.segments), "services": services, "by_segment": by_segment,
+            "stamp": time.time_ns()}
+
+
+class LiveWatch:
+    """The services of a robot that are live, as ``clarke status`` sees them (liveliness tokens),
+    kept current for as long as the watch is open.
+
+    One session for the whole watch: tokens declared before it opened arrive as history, later
+    ones as they are declared, and a token stays until it is undeclared. (A fresh session per
+    look, each looking for a fixed half second, never adds up: inside a slow VM the tokens of
+    busy services took longer than that to reach a new session, so ``clarke demo`` kept
+    "waiting" for services that ``clarke status``, looking for 1.5 stats periods, listed.)
+    """
+
+    def __init__(self, robot: RobotConfig, settings: Settings):
+        self.robot, self.settings = robot, settings
+        self._tokens: dict[str, bool] = {}
+        self._lock = threading.Lock()
+        self._session = self._sub = None
+
+    def __enter__(self) -> "LiveWatch":
+        self._session = open_session(self.settings, "viewer", self.robot.name)
+        try:
+            self._sub = self._session.liveliness().declare_subscriber(
+                keys.liveliness_pattern(self.robot.name), self._on_token, history=True)
+        except BaseException:
+            self._session.close()
+            raise
+        return self
+
+    def _on_token(self, sample) -> None:
+        with self._lock:
+            self._tokens[str(sample.key_expr)] = sample.kind == zenoh.SampleKind.PUT
+
+    def live(self) -> set[str]:
+        """The names of the services with a liveliness token now."""
+        with self._lock:
+            keys_now = [k for k, present in self._tokens.items() if present]
+        return {parsed[1] for parsed in map(_liveliness, keys_now) if parsed is not None}
+
+    def __exit__(self, *exc) -> None:
+        try:
+            if self._sub is not None:
+                self._sub.undeclare()
+        finally:
+            self._session.close()
 
 
 def _liveliness(key: str) -> tuple[str, str, str, str] | None:
@@ -79,12 +175,27 @@ def _liveliness(key: str) -> tuple[str, str, str, str] | None:
 
 
 def _rate(st: dict, table: str) -> str:
-    """Average message rates since the instance started."""
+    """Average message rates since the instance started: ``command 100/s, goal 0.2/s``."""
     period = st.get("uptime_s") or 0
     counts = st.get(table, {})
     if not counts or not period:
         return "-"
-    return " ".join(f"{k}:{v / period:.0f}/s" for k, v in sorted(counts.items()))
+    return ", ".join(f"{k} {_per_s(v / period)}" for k, v in sorted(counts.items()))
+
+
+def _per_s(rate: float) -> str:
+    return f"{rate:.0f}/s" if rate >= 10 or rate == 0 else f"{rate:.2g}/s"
+
+
+def _counts(table: dict | None) -> str:
+    """A table of counters as ``stale 3, future 1`` (``none`` when empty)."""
+    items = [(k, v) for k, v in sorted((table or {}).items()) if v]
+    return ", ".join(f"{k} {v}" for k, v in items) if items else "none"
+
+
+def _latencies(lat: dict) -> str:
+    """``command_to_frame p50 120 us, p99 450 us; ...`` (``-`` when there are none)."""
+    return "; ".join(f"{k} p50 {v['p50']:.0f} us, p99 {v['p99']:.0f} us" for k, v in sorted(lat.items())) or "-"
 
 
 def _drive_lines(canopen: dict | None) -> list[str]:
@@ -104,22 +215,27 @@ def _drive_lines(canopen: dict | None) -> list[str]:
 
 
 def format_status(report: dict) -> str:
-    """The report of :func:`collect_status` as the table ``clarke status`` prints."""
-    lines = [f"robot {report['robot']}: {len(report['services'])} live service instance(s)"]
+    """The report of :func:`collect_status` as the text ``clarke status`` prints (``--json``: the report itself)."""
+    count = len(report["services"])
+    where = f" at {', '.join(report['connect'])}" if report.get("connect") else ""
+    which = "" if report.get("all_segments", True) else \
+        f" for segment(s) {keys.compact_segments(report.get('segments', [])).replace('_', ',')}"
+    lines = [f"robot {report['robot']}{where}: {count} live service instance{'' if count == 1 else 's'}{which}"]
     if not report["services"]:
-        lines.append("  none (no liveliness tokens answered)")
+        lines.append("  none: no liveliness token answered (no service of this robot runs, "
+                     "or they use another robot name or router)")
     for e in report["services"]:
         st = e["stats"]
-        lat = st.get("latency_us", {})
-        lat_s = " ".join(f"{k}:p50={v['p50']:.0f}us,p99={v['p99']:.0f}us" for k, v in sorted(lat.items())) or "-"
-        rej = st.get("rejected") or {}
-        lines.append(f"  {e['service']:<11} segments {e['segments']:<8} {e['instance']:<24} status {e['status']}")
-        lines.append(f"      avg in {_rate(st, 'received')}  out {_rate(st, 'published')}  latency {lat_s}"
-                     f"  rejected {rej or 0}")
+        segs = "none (robot-wide)" if e["segments"] == "none" else e["segments"].replace("_", ",")
+        lines.append(f"  {e['service']:<12} segments {segs:<10} status {e['status']}   (instance {e['instance']})")
+        if st:
+            lines.append(f"      in: {_rate(st, 'received')}   out: {_rate(st, 'published')}")
+            lines.append(f"      latency: {_latencies(st.get('latency_us', {}))}")
+            lines.append(f"      rejected: {_counts(st.get('rejected'))}   dropped: {_counts(st.get('dropped'))}")
         lines += _drive_lines(st.get("detail", {}).get("canopen"))
     if report["by_segment"]:
-        lines.append("per segment: " + "; ".join(
-            f"{s}: {', '.join(sorted(v))}" for s, v in sorted(report["by_segment"].items(), key=lambda x: int(x[0]))))
+        lines.append("per segment:")
+        lines += [f"  {s}: {', '.join(sorted(v))}" for s, v in sorted(report["by_segment"].items(), key=lambda x: int(x[0]))]
     return "\n".join(lines)
 
 

@@ -230,7 +230,7 @@ def run_case(case: Case, tmp: Path, values: dict, timeout_s: float = CASE_TIMEOU
         case.robot(data)
         path = folder / "robot.toml"
         path.write_text(toml_text(data))
-        argv += ["--robot" if argv[0] == "demo" else "--robot-file", str(path)]
+        argv += ["--robot-file", str(path)]
     env = {k: v for k, v in os.environ.items() if not k.startswith("CLARKE_")}
     env.update(CLARKE_ZENOH_CONNECT=f"tcp/127.0.0.1:{values['dead_port']}", PYTHONUNBUFFERED="1")
     env.update({k: v.format(**fill) for k, v in case.env.items()})

@@ -124,9 +124,9 @@ def test_exact_mode_is_shorter_than_paper_mode(tmp_path):
 
 
 @pytest.mark.parametrize("args, needle", [
-    (["simulate", "--out", "/tmp/x", "--segments", "0"], "segments must be a positive integer"),
+    (["simulate", "--out", "/tmp/x", "--segment-count", "0"], "segments must be a positive integer"),
     (["plot", "/nonexistent.mcap", "--out", "/tmp/x"], "no such recording"),
-    (["simulate", "--out", "/tmp/x", "--robot", "/nonexistent.toml"], "cannot read robot file"),
+    (["simulate", "--out", "/tmp/x", "--robot-file", "/nonexistent.toml"], "cannot read robot file"),
 ])
 def test_bad_input_gives_a_clear_error_and_exit_code_2(args, needle):
     """A wrong argument ends the command with exit code 2 and a message naming the problem, not a traceback."""

@@ -62,7 +62,7 @@ def main() -> int:
     replies = {"goto": 0, "faults": 0, "description": 0}
     with zenoh.open(config(ep, user, password, ca=ca, cert=cert, key=key)) as session:
         tokens = [session.liveliness().declare_token(keys.liveliness_key(robot, role, "0-3", f"intruder-{role}"))
-                  for role in ("bridge", "controller", "viewer", "planner")]
+                  for role in ("bridge", "controller", "recorder", "planner")]
         for role in ("bridge", "controller"):
             session.put(keys.stats_key(robot, role, f"intruder-{role}"),
                         msgpack.packb({"service": role, "instance": f"intruder-{role}", "status": "ok"}))

@@ -68,10 +68,20 @@ def test_demo_runs_every_service_as_a_process_and_reaches_the_goals_within_limit
     for e in summary["segments"]:
         assert e["closed_loop"]["final_m"] < 1e-4, e
         assert e["peak_joint_velocity_m_s"] <= FW.v_max_m_s * (1 + 1e-9)
-    for name in ("recording.mcap", "bus.log", "fig8_clarke.png", "fig9_tracking.png", "fig10_sequence.png"):
+    for name in ("recording.mcap", "bus.log", "fig8_clarke.png", "fig9_tracking.png", "fig10_sequence.png",
+                 "open_loop_model.mcap"):
         assert (out / name).stat().st_size > 1000, name
+    for name in ("router", "recorder", "bridge", "controller", "trajectory", "planner"):   # README's output table
+        assert (out / f"{name}.log").is_file(), name
     assert "stopped every service" in stdout and "moving:" in stdout
     assert o["rejected_in_recording"] == {}
+
+
+def test_demo_progress_separates_motion_and_settling(demo):
+    """Issue 13: the progress says which seconds are the motion and which the settling after it."""
+    _, stdout, _ = demo
+    assert "s of motion (then 1.5 s settle)" in stdout and "settling:" in stdout, stdout
+    assert "recording the motion, then 1.5 s of settling" in stdout
 
 
 def _recorded(out: Path):

@@ -135,7 +135,9 @@ def test_no_service_listens_and_every_listener_needs_a_password(secured):
 
 
 def test_a_viewer_can_declare_no_token_or_stats_of_another_role(secured):
-    """The intruder's tokens named bridge/controller/planner/viewer never appear in `clarke status`."""
+    """The intruder's tokens named bridge/controller/planner/recorder never appear in `clarke status`.
+
+    (The viewer role may declare its own token: `clarke run viewer` is a service.)"""
     _, _, found = secured
     assert found["intruder"]["tokens"] == 4
     listed = sorted(s["service"] for s in found["during"]["services"])

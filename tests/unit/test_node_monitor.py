@@ -4,7 +4,7 @@ import logging
 
 import pytest
 
-from robot_bridge.node_monitor import STARTUP_GRACE_S, NodeMonitor
+from robot_bridge.node_monitor import STARTUP_GRACE_PERIODS, STARTUP_GRACE_S, NodeMonitor, grace_for_period
 
 HB = 0.1   # heartbeat period [s]; silent after 1.5 * HB
 
@@ -78,3 +78,84 @@ def test_bus_down_once_per_outage_and_back(mon, caplog):
     assert not mon.bus_down and mon.status() == []
     assert mon.stats.counts["events", "bus_recovered"] == 1
     assert caplog.text.count("bridge: bus back") == 1
+
+
+def test_a_heartbeat_heard_before_the_first_tick_counts_from_it(caplog):
+    """Issue 13's cold start: heartbeats received while the bridge was still starting (its first tick
+    0.4 s later) are not 0.4 s old at that tick; the node is judged from the tick on (1.5 periods)."""
+    mon = NodeMonitor([(0, 0), (0, 1)], HB, Stats(), logging.getLogger("test.node_monitor"))
+    mon.heard((0, 0), 0.0)
+    mon.heard((0, 1), 0.05)
+    with caplog.at_level(logging.ERROR):
+        mon.tick(0.4)                                     # first tick: nobody judged yet
+        assert not mon.silent and "silent" not in caplog.text
+        mon.heard((0, 1), 0.45)
+        mon.tick(0.4 + 1.5 * HB)                          # at the limit, counted from the first tick
+        assert not mon.silent
+        mon.tick(0.4 + 1.5 * HB + 0.01)                   # (0, 0) sent nothing since: silent now
+    assert mon.silent == {(0, 0)}
+    assert mon.stats.counts["events", "node_silent"] == 1
+
+
+def test_the_startup_grace_is_counted_in_heartbeat_periods():
+    """Never heard from: not silent before 3 heartbeat periods after the first tick (at least 2 s)."""
+    assert grace_for_period(0.1) == STARTUP_GRACE_S == 2.0
+    assert grace_for_period(4.0) == STARTUP_GRACE_PERIODS * 4.0 == 12.0
+    mon = NodeMonitor([(0, 0)], 4.0, Stats(), logging.getLogger("test.node_monitor"))   # e.g. time scale 40
+    mon.tick(10.0)
+    mon.tick(10.0 + 11.9)            # with a 2 s grace it would have been silent for 10 s already
+    assert not mon.silent
+    mon.tick(10.0 + 12.01)
+    assert mon.silent == {(0, 0)}
+    # A heartbeat after the first tick: judged by 1.5 periods from it, grace or not.
+    late = NodeMonitor([(0, 0)], 4.0, Stats(), logging.getLogger("test.node_monitor"))
+    late.tick(0.0)
+    late.heard((0, 0), 1.0)
+    late.tick(1.0 + 6.0)
+    assert not late.silent
+    late.tick(1.0 + 6.01)
+    assert late.silent == {(0, 0)}
+
+
+def test_a_pause_of_the_monitor_itself_is_no_silence(caplog):
+    """Issue 13, measured in a first `clarke demo`: the whole bridge stood still for 340 ms; its next tick
+    judged every node silent with their heartbeats still waiting to be read. With the tick period given,
+    the pause is not counted: silent only after 1.5 heartbeat periods of watched time."""
+    mon = NodeMonitor([(0, 0), (0, 1)], HB, Stats(), logging.getLogger("test.node_monitor"), tick_period_s=0.01)
+    t = 0.0
+    while t < 0.1 - 1e-9:                                  # ticking every 10 ms, heartbeats at 0.0 only
+        mon.heard((0, 0), 0.0)
+        mon.heard((0, 1), 0.0)
+        mon.tick(t)
+        t = round(t + 0.01, 6)
+    with caplog.at_level(logging.ERROR):
+        mon.tick(0.44)                                     # 340 ms since the last tick
+    assert not mon.silent and "silent" not in caplog.text
+    assert mon.stats.counts["events", "monitor_stalled"] == 1
+    mon.heard((0, 1), 0.45)                                # (0, 1)'s heartbeat read after the pause
+    # (0, 0): last heard at 0.0, moved on by 0.44 - 0.09 - 2 * 0.01 = 0.33 s: silent after 0.33 + 0.15
+    for t in (0.45, 0.46, 0.47, 0.48):
+        mon.tick(t)
+    assert not mon.silent
+    mon.tick(0.49)
+    assert mon.silent == {(0, 0)}
+
+
+def test_without_a_tick_period_a_late_tick_judges_as_before():
+    mon = NodeMonitor([(0, 0)], HB, Stats(), logging.getLogger("test.node_monitor"))
+    mon.tick(0.0)
+    mon.heard((0, 0), 0.0)
+    mon.tick(0.44)
+    assert mon.silent == {(0, 0)} and ("events", "monitor_stalled") not in mon.stats.counts
+
+
+def test_the_pause_is_measured_on_the_tick_times_not_the_judging_times():
+    """The bridge judges at the bus time its receive thread has reached (ticked_s = now): a backlog that
+    shrinks makes the judging time jump, which is no pause of the monitor."""
+    mon = NodeMonitor([(0, 0)], HB, Stats(), logging.getLogger("test.node_monitor"), tick_period_s=0.01)
+    mon.tick(1.0 - 0.2, ticked_s=1.0)          # 200 ms behind
+    mon.heard((0, 0), 0.85)
+    mon.tick(1.01, ticked_s=1.01)              # caught up: judging time +210 ms, tick time +10 ms
+    assert ("events", "monitor_stalled") not in mon.stats.counts
+    mon.tick(1.02, ticked_s=1.02)
+    assert mon.silent == {(0, 0)}              # 1.02 - 0.85 > 0.15: silent, nothing forgiven

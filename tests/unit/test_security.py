@@ -68,17 +68,24 @@ def test_queryables_and_queries_belong_to_their_roles():
     assert who("reply", "clarke/demo/planner/goto") == {"planner"}
 
 
-def test_a_viewer_may_only_subscribe_and_read_liveliness():
+def test_a_viewer_may_only_subscribe_read_liveliness_and_announce_itself():
+    """Read-only, except its own stats and token (``clarke run viewer`` is a service)."""
     granted = {(m, e) for p in ACL["policies"] if p["subjects"] == ["viewer"] for i in p["rules"]
                for r in ACL["rules"] if r["id"] == i and "ingress" in r["flows"] for m in r["messages"]
                for e in r["key_exprs"]}
-    assert {m for m, _ in granted} == {"declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"}
+    assert {m for m, _ in granted} == {"declare_subscriber", "declare_liveliness_subscriber", "liveliness_query",
+                                       "put", "liveliness_token"}
+    assert {e for m, e in granted if m == "put"} == {"clarke/demo/stats/viewer/**"}
+    assert {e for m, e in granted if m == "liveliness_token"} == {"clarke/demo/live/viewer/**"}
+    for key in ("clarke/demo/0/command", "clarke/demo/0/goal", "clarke/demo/stats/bridge/x"):
+        assert not allowed("viewer", "put", key)
+    assert not allowed("viewer", "liveliness_token", "clarke/demo/live/bridge/0-3/x")
 
 
 def test_tokens_and_stats_only_under_the_roles_own_name():
     assert who("liveliness_token", "clarke/demo/live/bridge/0-3/h-1-abc") == {"bridge"}
     assert who("put", "clarke/demo/stats/controller/h-1-abc") == {"controller"}
-    for role in ("viewer", "operator", "external"):
+    for role in ("operator", "external"):
         assert not allowed(role, "liveliness_token", f"clarke/demo/live/{role}/none/x")
 
 
@@ -109,6 +116,15 @@ def test_a_service_becomes_a_client_that_listens_nowhere_with_its_own_user(mater
                            "controller", "demo")
     assert out["mode"] == "client" and out["listen/endpoints"] == []
     assert out["transport/auth/usrpwd/user"] == "controller" and out["transport/auth/usrpwd/password"]
+
+
+def test_a_tool_may_use_any_users_credentials_a_viewer_service_only_its_own(material):
+    """clarke health in the bridge's container runs as the viewer with the bridge's credentials."""
+    bridge = on(material, security_credentials_file=str(material / "users/bridge.cred"))
+    out = session_security(bridge, "viewer", "demo", as_service=False)
+    assert out["transport/auth/usrpwd/user"] == "bridge"
+    with pytest.raises(ConfigError, match="user 'bridge', but this process runs as role 'viewer'"):
+        session_security(bridge, "viewer", "demo", as_service=True)
 
 
 def test_refusals_name_the_problem(material, tmp_path):
