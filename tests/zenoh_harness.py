@@ -67,16 +67,35 @@ class Processes:
         return ""
 
     def stop(self, proc, sig=signal.SIGTERM) -> float:
-        """Signal ``proc`` and return how long it took to exit (kills it after 5 s)."""
+        """Signal ``proc`` and return how long it took to exit (kills it after 5 s).
+
+        A process that does not exit in time gets its threads' stacks dumped into its log
+        first (py-spy, a test dependency), so that a hang seen once in CI says where it was.
+        """
         t = time.monotonic()
         proc.send_signal(sig)
         try:
             proc.wait(timeout=5)
         except subprocess.TimeoutExpired:
+            self._dump_stacks(proc)
             proc.kill()
             proc.wait()
             return float("inf")
         return time.monotonic() - t
+
+    def _dump_stacks(self, proc) -> None:
+        spy = Path(sys.executable).with_name("py-spy")
+        for _, p, log in self.procs:
+            if p is proc and spy.exists():
+                try:
+                    out = subprocess.run([str(spy), "dump", "--pid", str(proc.pid)], capture_output=True, text=True,
+                                         timeout=20)
+                    text = out.stdout + out.stderr
+                except (OSError, subprocess.TimeoutExpired) as exc:
+                    text = f"py-spy dump failed: {exc}"
+                with open(log, "a") as f:
+                    f.write(f"\n==== not stopped 5 s after the signal; py-spy dump:\n{text}\n")
+                print(f"{log.name}: not stopped 5 s after the signal; stacks:\n{text[-4000:]}")
 
     def stop_all(self) -> dict[str, float]:
         times = {}

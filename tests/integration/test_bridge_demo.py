@@ -77,6 +77,45 @@ def test_demo_runs_every_service_as_a_process_and_reaches_the_goals_within_limit
     assert o["rejected_in_recording"] == {}
 
 
+def test_the_demos_foxglove_recording_decodes_fully_and_draws_the_recorded_robot(demo):
+    """recording.foxglove.mcap: every channel has a schema, every message decodes, every scene's
+    measured tip is the kinematics of the recorded measured state within 0.1 mm."""
+    from mcap.reader import make_reader
+
+    from common.kinematics import chain_shape
+    from foxglove_decode import decoder
+    from offline.recording import read_recording
+
+    out, _, _ = demo
+    rec = read_recording(out / "recording.mcap")
+    streams = [rec.stream(s, "measured") for s in range(len(ROBOT.segments))]
+    d = [seg.reference_distance_m for seg in ROBOT.segments]
+    length = [seg.length_m for seg in ROBOT.segments]
+    with open(out / "recording.foxglove.mcap", "rb") as f:
+        reader = make_reader(f)
+        info = reader.get_summary()
+        assert all(ch.schema_id for ch in info.channels.values())
+        decoders = {cid: decoder(info.schemas[ch.schema_id].name, info.schemas[ch.schema_id].encoding,
+                                 info.schemas[ch.schema_id].data) for cid, ch in info.channels.items()}
+        scenes = status = 0
+        for _, ch, m in reader.iter_messages():
+            msg = decoders[ch.id](m.data)
+            status += ch.topic == "/status"
+            if ch.topic != "/scene":
+                continue
+            rho = np.zeros((len(streams), 2))
+            for s, st in enumerate(streams):
+                i = np.searchsorted(st.stamp_ns, m.log_time, side="right") - 1
+                rho[s] = st["position"][max(i, 0)] if i >= 0 else 0.0
+            points, _ = chain_shape(rho, d, length, 20)
+            tips = {e["id"]: e["lines"][0]["points"][-1] for e in msg["entities"] if e["id"].startswith("measured/")}
+            for s in range(len(streams)):
+                tip = tips[f"measured/S{s}"]
+                assert np.abs([tip.get("x", 0.0), tip.get("y", 0.0), tip.get("z", 0.0)] - points[s][-1]).max() < 1e-4
+            scenes += 1
+    assert scenes > 100 and status > 0, (scenes, status)
+
+
 def test_demo_progress_separates_motion_and_settling(demo):
     """Issue 13: the progress says which seconds are the motion and which the settling after it."""
     _, stdout, _ = demo
