@@ -123,8 +123,16 @@ class Service:
         self.close()
 
     def _on_signal(self, signum, frame) -> None:
+        """SIGINT/SIGTERM: set ``stop`` from a new thread, never from the handler itself.
+
+        The handler runs on the main thread between two bytecodes, also while that thread is
+        inside ``self.stop.wait()`` holding the Event's lock (a plain Lock): ``set()`` here would
+        wait for that lock forever. Seen in CI (py-spy, issue 13): a trajectory service and a
+        flooded controller hung after "SIGTERM received" until killed. The thread waits until
+        the main thread's ``wait`` releases the lock, then wakes it.
+        """
         self.log.info("service %s: %s received, stopping", self.name, signal.Signals(signum).name)
-        self.stop.set()
+        threading.Thread(target=self.stop.set, name=f"{self.name}-stop", daemon=True).start()
 
     def close(self) -> None:
         """Undeclare everything (newest first), then close the session."""

@@ -101,3 +101,23 @@ def test_without_an_interval_no_timer_thread_is_started():
         assert [seq for seq, _ in delivered] == [0, 1]
     finally:
         svc.stop.set()
+
+
+def test_the_signal_handler_sets_stop_even_while_the_main_thread_holds_the_events_lock():
+    """A signal that lands inside ``stop.wait()`` (the Event's lock held by the same thread) must not
+    deadlock: in CI a trajectory service and a flooded controller hung after SIGTERM until killed."""
+    import logging
+    import signal
+    import threading
+    from types import SimpleNamespace
+
+    from services.runtime import Service
+
+    fake = SimpleNamespace(name="test", log=logging.getLogger("test"), stop=threading.Event())
+    with fake.stop._cond:                        # where Event.wait holds it when the signal arrives
+        done = threading.Event()
+        caller = threading.Thread(target=lambda: (Service._on_signal(fake, signal.SIGTERM, None), done.set()))
+        caller.start()
+        assert done.wait(2.0), "the handler blocked on the Event's lock"
+        assert not fake.stop.is_set()            # set once the lock is free, not before
+    assert fake.stop.wait(2.0)
