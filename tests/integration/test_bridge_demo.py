@@ -124,11 +124,13 @@ def test_demo_progress_separates_motion_and_settling(demo):
 
 
 def _recorded(out: Path):
-    """Joint values implied by the recorded commands, per segment, and the bridge's last stats."""
+    """Joint values implied by the recorded commands, per segment; the first and last command
+    stamps [s]; the bridge's last stats; the commands the recorder missed (sequence gaps)."""
     from mcap.reader import make_reader
 
     commands = {s: [] for s in range(4)}
-    first_stamp, bridge_stats = None, None
+    first_stamp, last_stamp, bridge_stats = None, None, None
+    last_seq, missed = {}, 0
     with open(out / "recording.mcap", "rb") as f:
         for _, channel, message in make_reader(f).iter_messages():
             if "/stats/bridge/" in channel.topic:
@@ -137,21 +139,30 @@ def _recorded(out: Path):
                 seg = int(channel.topic.split("/")[2])
                 msg = msgpack.unpackb(message.data)
                 first_stamp = msg["stamp"] if first_stamp is None else first_stamp
+                last_stamp = msg["stamp"]
+                if seg in last_seq and msg["seq"] > last_seq[seg] + 1:
+                    missed += msg["seq"] - last_seq[seg] - 1
+                last_seq[seg] = msg["seq"]
                 commands[seg].append(ROBOT.segments[seg].layout.joints_from_clarke(msg["position"]))
-    return {s: np.array(v) for s, v in commands.items()}, first_stamp * 1e-9, bridge_stats
+    return ({s: np.array(v) for s, v in commands.items()}, first_stamp * 1e-9, last_stamp * 1e-9, bridge_stats,
+            missed)
 
 
 def test_the_bus_log_decodes_with_cantools_into_the_joints_the_recorded_commands_imply(demo):
     """Command frames in the candump log decode (cantools + shipped DBC) to D @ command of recorded commands, within 1 um."""
     out, _, _ = demo
     db = cantools.database.load_file(str(DBC))
-    implied, first_stamp_s, bridge_stats = _recorded(out)
+    implied, first_stamp_s, last_stamp_s, bridge_stats, missed = _recorded(out)
     clamped = sum(v for k, v in bridge_stats["events"].items() if k.startswith("clamped_"))
+    judged_until_s = min(last_stamp_s, bridge_stats["stamp"] * 1e-9)
     matched = unmatched = 0
     previous = {}
     for msg in can.CanutilsLogReader(str(out / "bus.log")):
         kind, seg, index, _ = cp.parse_id(msg.arbitration_id, msg.is_extended_id)
-        if kind != cp.Kind.COMMAND or msg.timestamp < first_stamp_s + 0.05:   # before the recorder listened
+        # Judged: frames while the recorder listened, up to the bridge's last recorded stats: its
+        # clamp count says nothing of later frames (a frame set clamped 0.2 s after the last stats
+        # was once taken for an unexplained one).
+        if kind != cp.Kind.COMMAND or not first_stamp_s + 0.05 <= msg.timestamp <= judged_until_s:
             continue
         decoded = db.decode_message(msg.arbitration_id, bytes(msg.data))
         names = [f"Target_J{3 * index + i}" for i in range(3) if f"Target_J{3 * index + i}" in decoded]
@@ -164,7 +175,9 @@ def test_the_bus_log_decodes_with_cantools_into_the_joints_the_recorded_commands
         elif not held:                  # a hold re-sends the last (possibly clamped) target
             unmatched += 1
     assert matched > 3000
-    assert unmatched <= 2 * clamped, (unmatched, clamped)    # only frames the bridge reported as clamped differ
+    # Only frames the bridge reported as clamped differ, and the two frames of each command the
+    # recorder did not receive (Zenoh drops to a congested subscriber; counted from its seq gaps).
+    assert unmatched <= 2 * clamped + 2 * missed, (unmatched, clamped, missed)
     feedback = [m for m in can.CanutilsLogReader(str(out / "bus.log"))
                 if cp.parse_id(m.arbitration_id, False)[0] == cp.Kind.FEEDBACK]
     decoded = db.decode_message(feedback[-1].arbitration_id, bytes(feedback[-1].data))
