@@ -15,9 +15,6 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import msgpack
-
-from common import keys, schema
 from common.errors import ClarkeError, SchemaError
 from .recording import ROBOT_METADATA, RUN_METADATA, read_raw
 
@@ -44,7 +41,7 @@ class ExportSummary:
 def export_foxglove(src: str | Path, dst: str | Path, scene_period_s: float | None = None,
                     overwrite: bool = True) -> ExportSummary:
     """Write ``dst`` from the recording ``src`` (module docstring); ClarkeError on unreadable input."""
-    from services.foxglove_view import RobotView, foxglove
+    from services.foxglove_view import RobotView, decode_sample, foxglove
 
     raw = read_raw(src)
     dst = Path(dst)
@@ -63,31 +60,23 @@ def export_foxglove(src: str | Path, dst: str | Path, scene_period_s: float | No
         writer.write_metadata(ROBOT_METADATA, {"description": json.dumps(robot.to_dict())})
         writer.write_metadata(RUN_METADATA, {**raw.run_info, "exported_from": str(src)})
         view = RobotView(robot, ctx, scene_period_s=period)
-        stats_prefix = f"{keys.ROOT}/{robot.name}/stats/"
         for topic, message in raw.messages:
-            if topic.startswith(stats_prefix):
-                try:
-                    stats = msgpack.unpackb(message.data, raw=False)
-                    if not isinstance(stats, dict):
-                        raise ValueError("not a map")
-                    view.on_stats(stats)
-                    summary.status += 1
-                except Exception:  # noqa: BLE001 -- a damaged stats message is skipped and counted
-                    summary.skipped["stats"] = summary.skipped.get("stats", 0) + 1
-                continue
             try:
-                name, segment, kind = keys.parse_segment_key(topic)
-            except ClarkeError:
-                continue
-            if name != robot.name or segment >= len(robot.segments):
-                continue
-            try:
-                msg = schema.decode(kind, message.data, joints=robot.segments[segment].n if kind == "measured" else None)
+                sample = decode_sample(robot, topic, message.data)
             except SchemaError as exc:
                 summary.skipped[exc.reason] = summary.skipped.get(exc.reason, 0) + 1
                 continue
-            view.on_segment(segment, kind, msg)
-            summary.messages += 1
+            if sample is None:
+                continue
+            if sample[0] == "stats":
+                try:
+                    view.on_stats(sample[1])
+                    summary.status += 1
+                except Exception:  # noqa: BLE001 -- a stats map with malformed fields is skipped and counted
+                    summary.skipped["stats"] = summary.skipped.get("stats", 0) + 1
+            else:
+                view.on_segment(*sample[1:])
+                summary.messages += 1
         view.flush()
         summary.scenes = view.scenes
     finally:

@@ -37,7 +37,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.errors import ClarkeError
+import msgpack
+
+from common import keys, schema
+from common.errors import ClarkeError, SchemaError
 from common.kinematics import chain_shape
 from common.robot import RobotConfig
 
@@ -139,6 +142,33 @@ def _pose(T: np.ndarray) -> fm.Pose:
     return fm.Pose(position=_position(T), orientation=_rotation(T))
 
 
+def decode_sample(robot: RobotConfig, key: str, payload: bytes):
+    """One sample of ``clarke/<robot>/**``, validated as the services validate it.
+
+    Returns ``("stats", map)``, ``("segment", segment, kind, msg)``, or None for a key the view
+    does not draw. Raises SchemaError for a malformed payload (reason ``stats`` for a stats
+    message that is not a msgpack map) or a segment the robot does not have.
+    """
+    if key.startswith(f"{keys.ROOT}/{robot.name}/stats/"):
+        try:
+            stats = msgpack.unpackb(payload, raw=False)
+        except Exception as exc:  # noqa: BLE001 -- any undecodable payload
+            raise SchemaError("stats", f"stats: {exc}") from None
+        if not isinstance(stats, dict):
+            raise SchemaError("stats", "a stats message must be a map")
+        return "stats", stats
+    try:
+        name, segment, kind = keys.parse_segment_key(key)
+    except ClarkeError:
+        return None       # other keys of the robot (external joints, queryables): not drawn
+    if name != robot.name:
+        return None
+    if segment >= len(robot.segments):
+        raise SchemaError("segment", f"segment {segment} is not one of the robot's")
+    return "segment", segment, kind, schema.decode(kind, payload,
+                                                   joints=robot.segments[segment].n if kind == "measured" else None)
+
+
 def status_fields(stats: dict) -> dict:
     """The ``/status`` message of one stats map (services/runtime.py's ``stats_message``)."""
     status = str(stats.get("status", ""))
@@ -177,7 +207,6 @@ class RobotView:
         self.length = np.array([seg.length_m for seg in robot.segments])
         self.segments = [_Segment() for _ in range(self.S)]
         self.scenes = 0
-        self.messages = 0
         ctx = context
         self.scene = fch.SceneUpdateChannel(SCENE_TOPIC, context=ctx)
         self.tf = fch.FrameTransformsChannel(TF_TOPIC, context=ctx)
@@ -197,7 +226,6 @@ class RobotView:
         if self._due is not None and stamp > self._due:
             self.flush()
         self.segments[segment].latest[kind] = msg
-        self.messages += 1
         ch = self.clarke[segment, kind]
         if ch.has_sinks():
             re, im = msg["position"]

@@ -16,10 +16,9 @@ validated as the services do; a malformed one is counted in ``rejected`` and ski
 
 from __future__ import annotations
 
-import msgpack
 import zenoh
 
-from common import keys, schema
+from common import keys
 from common.config import Settings
 from common.errors import ClarkeError, SchemaError
 from common.robot import RobotConfig
@@ -43,34 +42,27 @@ class _Feed:
 
     def __init__(self, svc: Service, robot: RobotConfig, view):
         self.svc, self.robot, self.view = svc, robot, view
-        self.stats_prefix = f"{keys.ROOT}/{robot.name}/stats/"
+        from .foxglove_view import decode_sample   # the optional extra: imported with the view
+        self.decode = decode_sample
         self.last_seq: dict[tuple[int, str], int] = {}
 
     def sample(self, key: str, payload: bytes) -> None:
-        if key.startswith(self.stats_prefix):
-            try:
-                stats = msgpack.unpackb(payload, raw=False)
-                if not isinstance(stats, dict):
-                    raise SchemaError("format", "a stats message must be a map")
-                self.view.on_stats(stats)
-                self.svc.stats.count("received", "stats")
-            except SchemaError as exc:
-                self.svc.reject(key, exc)
-            except Exception as exc:  # noqa: BLE001 -- any malformed stats payload is counted, never fatal
-                self.svc.reject(key, SchemaError("format", f"stats: {exc}"))
-            return
         try:
-            name, segment, kind = keys.parse_segment_key(key)
-        except ClarkeError:
-            return        # other keys of the robot (external joints, queryables' replies): not drawn
-        if name != self.robot.name or segment >= len(self.robot.segments):
-            self.svc.reject(key, SchemaError("segment", f"segment {segment} is not one of the robot's"))
-            return
-        try:
-            msg = schema.decode(kind, payload, joints=self.robot.segments[segment].n if kind == "measured" else None)
+            sample = self.decode(self.robot, key, payload)
         except SchemaError as exc:
             self.svc.reject(key, exc)
             return
+        if sample is None:
+            return
+        if sample[0] == "stats":
+            try:
+                self.view.on_stats(sample[1])
+            except Exception as exc:  # noqa: BLE001 -- a map with malformed fields is counted, never fatal
+                self.svc.reject(key, SchemaError("stats", f"stats: {exc}"))
+                return
+            self.svc.stats.count("received", "stats")
+            return
+        _, segment, kind, msg = sample
         last = self.last_seq.get((segment, kind))
         if last is not None and msg["seq"] > last + 1:
             self.svc.stats.count("dropped", f"lost:{kind}", msg["seq"] - last - 1)
