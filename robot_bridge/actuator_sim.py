@@ -248,8 +248,14 @@ class SimulatedActuators:
         self.counts["commands"] += 1
 
     def _send(self, frame: Frame) -> None:
+        self._send_all((frame,))
+
+    def _send_all(self, frames) -> None:
+        """Send a round of frames with one call to the bus; a failure counts once (``send_errors``)."""
+        if not frames:
+            return
         try:
-            self.bus.send(frame)
+            self.bus.send_many(frames)
         except BusError as exc:
             self.counts["send_errors"] += 1
             if self.counts["send_errors"] in (1, 10, 100, 1000):
@@ -260,21 +266,22 @@ class SimulatedActuators:
         frames = []
         while True:
             try:
-                got = self.bus.recv(0.0)
+                got = self.bus.recv_batch(0.0)
             except BusError as exc:
                 self.counts["recv_errors"] += 1
                 if self.counts["recv_errors"] in (1, 10, 100):
                     log.warning("actuator-sim: %s", exc)
                 return frames
-            if got is None:
+            if not got:
                 return frames
-            frames.append(got)
+            frames += got
 
     def _feedback(self, now_s: float) -> None:
         with self.lock:
             silenced, drop, corrupt, delay = self.silenced, self.drop_prob, self.corrupt_prob, self.delay_s
             measured = {s: node.measure() for s, node in self.nodes.items()}
         extended = self.robot_id is not None
+        out = []
         for s, values in measured.items():
             # The frames of pack_feedback, built from one vectorised fixed-point conversion per
             # segment (pack_feedback per frame costs most of the simulator's time).
@@ -298,14 +305,14 @@ class SimulatedActuators:
                     else:
                         self.delayed.append((now_s + delay, frame))
                 else:
-                    self._send(frame)
+                    out.append(frame)
+        self._send_all(out)
 
     def _heartbeat(self) -> None:
         with self.lock:
             silenced = self.silenced
-        for node, frames in self._heartbeat_frames.items():
-            if node not in silenced:
-                self._send(frames[self.counters.next(frames[0].arbitration_id)])
+        self._send_all([frames[self.counters.next(frames[0].arbitration_id)]
+                        for node, frames in self._heartbeat_frames.items() if node not in silenced])
 
     # ------------------------------------------------------------ schedule
     def tick(self, now_s: float, wall_now_s: float | None = None,
@@ -333,8 +340,10 @@ class SimulatedActuators:
             self._advance(at)
             self.handle(frame, now_s)
         self._advance(steps_now)
+        due = []
         while self.delayed and self.delayed[0][0] <= now_s:
-            self._send(self.delayed.popleft()[1])
+            due.append(self.delayed.popleft()[1])
+        self._send_all(due)
         missed = self._feedback_due.poll(now_s)
         if missed is not None:
             self._feedback(now_s)

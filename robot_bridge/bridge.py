@@ -36,6 +36,7 @@ alive counters); and the hardware interface, :mod:`robot_bridge.bus`.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import replace
@@ -81,25 +82,32 @@ class FrameEncoder:
 
 
 class _FeedbackSet:
-    """The joint feedback of one segment, assembled until every joint has reported anew."""
+    """The joint feedback of one segment, assembled until every joint has reported anew.
+
+    Plain lists, not arrays: it is called once per feedback frame, and numpy's per-call cost on
+    a 5-vector is most of the work (issue 12)."""
 
     def __init__(self, n: int):
-        self.joints = np.full(n, np.nan)
-        self.fresh = np.zeros(n, bool)
+        self.joints = [math.nan] * n
+        self.fresh = [False] * n
+        self.count = 0          # joints reported anew
         self.first_rx_s = 0.0   # bus time of the set's first frame
 
     def add(self, index: int, position_m: float, rx_s: float) -> bool:
         """Record one joint; True when the set is complete."""
-        if not self.fresh.any():
+        if not self.count:
             self.first_rx_s = rx_s if rx_s > 0 else time.time()  # the set's first frame
         self.joints[index] = position_m
-        self.fresh[index] = True
-        return bool(self.fresh.all())
+        if not self.fresh[index]:
+            self.fresh[index] = True
+            self.count += 1
+        return self.count == len(self.fresh)
 
     def take(self) -> np.ndarray:
         """The complete set's joint values; the next set starts."""
-        self.fresh[:] = False
-        return self.joints.copy()
+        self.fresh = [False] * len(self.fresh)
+        self.count = 0
+        return np.array(self.joints)
 
 
 class _Segment:
@@ -361,7 +369,7 @@ class Bridge:
             with self.lock:
                 self.monitor.heard((s, index), now)
             return
-        if index >= self.seg[s].feedback.joints.shape[0]:
+        if index >= len(self.seg[s].feedback.joints):
             self.svc.stats.count("events", "foreign_frame")
             return
         self.on_joint_feedback(s, index, decoded.position_m, rx_s)
@@ -389,16 +397,16 @@ class Bridge:
         errors = 0
         while not self.svc.stop.is_set():
             try:
-                got = self.bus.recv(0.05)
+                batch = self.bus.recv_batch(0.05)   # every frame waiting: one wake-up, not one per frame
             except BusError as exc:
                 errors += 1
                 if errors in (1, 10, 100, 1000):
                     self.svc.log.error("bridge: receive failed: %s", exc)
                 self.svc.stop.wait(0.05)
                 continue
-            if got is not None:
+            for frame, rx_s in batch:
                 try:
-                    self.on_frame(*got)
+                    self.on_frame(frame, rx_s)
                 except Exception:  # never let one frame end the receive thread
                     self.svc.log.exception("bridge: frame handling failed")
                     self.svc.stats.count("rejected", "internal")

@@ -12,14 +12,16 @@ python-can's ``BusABC``). Back-ends, chosen by :func:`open_bus` from configurati
 ``socketcan`` (:class:`SocketCanBus`)
     Linux SocketCAN (``vcan0``, ``can0``); CAN FD when ``fd`` is set (the interface must be
     configured for it: ``ip link set can0 type can bitrate 1000000 dbitrate 5000000 fd on``).
-``virtual`` (:class:`VirtualCanBus`)
-    python-can's in-process bus: every bus on the same channel name in one process sees the
-    others' frames. The embedded default where the kernel has no SocketCAN: the bridge then
-    runs the simulated actuator bus inside its own process.
+``virtual`` (:class:`robot_bridge.virtual_bus.InProcessBus`)
+    The in-process bus: every bus on the same channel name in one process sees the others'
+    frames, python-can's own ``virtual`` buses of that channel included. The embedded default
+    where the kernel has no SocketCAN: the bridge then runs the simulated actuator bus inside
+    its own process. Lean (no copy, filters applied on hand-over): see virtual_bus.py.
+    (:class:`VirtualCanBus`, python-can's ``virtual`` interface as it is, stays for comparison.)
 
 ``CanBus(interface, channel, ...)`` is kept as a call: it is :func:`open_bus`.
 
-This is the only module of the project that imports python-can (the ``canopen`` package,
+This and :mod:`robot_bridge.virtual_bus` are the modules of the bridge that import python-can (the ``canopen`` package,
 used by :mod:`robot_bridge.canopen_master` and the simulated drives, builds on it too). Frames cross this seam as
 :class:`robot_bridge.can_ids.Frame` (plain data); errors of the bus surface as
 :class:`BusError` with the reason, never as python-can exceptions.
@@ -67,6 +69,22 @@ class CanBus(metaclass=_BusMeta):
     @abstractmethod
     def recv(self, timeout: float) -> tuple[Frame, float] | None:
         """The next frame and its receive time [s], or None after ``timeout`` seconds."""
+
+    def send_many(self, frames, timeout: float | None = 0.01) -> None:
+        """Put several frames on the bus, in order (BusError at the first that cannot go)."""
+        for frame in frames:
+            self.send(frame, timeout)
+
+    def recv_batch(self, timeout: float, limit: int = 256) -> list[tuple[Frame, float]]:
+        """Every frame waiting (at most ``limit``), waiting up to ``timeout`` seconds for the first:
+        one call per wake-up of a receive thread instead of one per frame."""
+        got = self.recv(timeout)
+        if got is None:
+            return []
+        out = [got]
+        while len(out) < limit and (got := self.recv(0.0)) is not None:
+            out.append(got)
+        return out
 
     @abstractmethod
     def log_to(self, path: str) -> None:
@@ -173,4 +191,7 @@ def open_bus(interface: str, channel: str, fd: bool = False, receive_own_message
     """Open the back-end named ``interface`` (one of :data:`INTERFACES`) on ``channel``."""
     if interface not in INTERFACES:
         raise ClarkeError(f"bus interface must be one of {INTERFACES}, got {interface!r}")
+    if interface == "virtual":
+        from .virtual_bus import InProcessBus   # it builds on this module
+        return InProcessBus(channel, fd=fd, receive_own_messages=receive_own_messages, filters=filters)
     return _BACKENDS[interface](channel, fd=fd, receive_own_messages=receive_own_messages, filters=filters)

@@ -45,6 +45,8 @@ class Kind(enum.IntEnum):
     HEARTBEAT = 3
 
 
+_KINDS = len(Kind)
+
 #: Segments addressable in an id (4 bits).
 MAX_SEGMENTS = 16
 #: Joints addressable per segment: the 4-bit index of feedback and heartbeat frames.
@@ -60,7 +62,10 @@ _EXTENDED_ID_MAX = 0x1FFFFFFF
 
 def _int(name: str, value, low: int, high: int, where: str = "") -> int:
     """``value`` as int after checking it is an integer (not a bool) in low..high."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+    if type(value) is int:   # the common case, without the slower ABC check below
+        if low <= value <= high:
+            return value
+    elif isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise ValidationError(f"{where}{name} must be an integer in {low}..{high}, got {value!r:.80}")
     if not low <= value <= high:
         raise ValidationError(f"{where}{name} must be in {low}..{high}, got {value!r}")
@@ -68,7 +73,9 @@ def _int(name: str, value, low: int, high: int, where: str = "") -> int:
 
 
 def _flag(name: str, value) -> bool:
-    if not isinstance(value, (bool, np.bool_)):
+    if value is True or value is False:
+        return value
+    if not isinstance(value, np.bool_):
         raise ValidationError(f"{name} must be a bool, got {value!r:.80}")
     return bool(value)
 
@@ -105,16 +112,19 @@ class Frame:
         fd = _flag("is_fd", self.is_fd)
         limit = _EXTENDED_ID_MAX if extended else _STANDARD_ID_MAX
         ident = _int("arbitration_id", self.arbitration_id, 0, limit)
-        if not isinstance(self.data, (bytes, bytearray, memoryview)):
-            raise ValidationError(f"data must be bytes, got {type(self.data).__name__}")
-        data = bytes(self.data)
+        data = self.data
+        if type(data) is not bytes:
+            if not isinstance(data, (bytes, bytearray, memoryview)):
+                raise ValidationError(f"data must be bytes, got {type(data).__name__}")
+            data = bytes(data)
         if fd and len(data) not in FD_LENGTHS:
             raise ValidationError(f"a CAN FD payload must have one of the lengths {FD_LENGTHS}, got {len(data)}")
         if not fd and len(data) > CLASSIC_MAX_LENGTH:
             raise ValidationError(f"a classic CAN payload has at most 8 bytes, got {len(data)}")
         for name, value in (("arbitration_id", ident), ("data", data), ("is_extended_id", extended),
                             ("is_fd", fd)):
-            object.__setattr__(self, name, value)
+            if getattr(self, name) is not value:   # normalised (an int subclass, a bytearray, np.bool_)
+                object.__setattr__(self, name, value)
 
 # --- identifiers -------------------------------------------------------------------------------
 
@@ -161,8 +171,8 @@ def parse_id(arbitration_id: int, is_extended: bool) -> tuple[int, int, int, int
     extended = _flag("is_extended", is_extended)
     ident = _int("arbitration_id", arbitration_id, 0, _EXTENDED_ID_MAX if extended else _STANDARD_ID_MAX)
     kind = (ident >> 8) & (0xFF if extended else 0x7)
-    if kind >= len(Kind):
-        raise ValidationError(f"arbitration_id 0x{ident:X}: kind must be in 0..{len(Kind) - 1}, got {kind}")
+    if kind >= _KINDS:
+        raise ValidationError(f"arbitration_id 0x{ident:X}: kind must be in 0..{_KINDS - 1}, got {kind}")
     robot_id = None
     if extended:
         robot_id = ident >> 16

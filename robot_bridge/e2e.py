@@ -136,16 +136,19 @@ def _check_counter(counter, where: str) -> None:
     """Reject a bad counter before anything is drawn from a counter object."""
     if not isinstance(counter, (AliveCounter, AliveCounters)):
         _int("counter", counter, 0, COUNTER_MODULUS - 1, where)
+_COMMAND, _FEEDBACK, _HEARTBEAT = int(Kind.COMMAND), int(Kind.FEEDBACK), int(Kind.HEARTBEAT)
+
+
 def _length_ok(kind: int, frame: Frame) -> bool:
     """The payload length rule of each kind (the E2E checker's "bad_length")."""
     size = len(frame.data)
-    if kind == Kind.COMMAND:
+    if kind == _FEEDBACK:
+        return size == _FEEDBACK_LENGTH
+    if kind == _COMMAND:
         if frame.is_fd:
             return size >= _HEADER + 2 and (size - _HEADER) % 2 == 0
         return size in (4, 6, 8)
-    if kind == Kind.FEEDBACK:
-        return size == _FEEDBACK_LENGTH
-    if kind == Kind.HEARTBEAT:
+    if kind == _HEARTBEAT:
         return size == _HEARTBEAT_LENGTH
     return size >= _HEADER  # kind 0: layout not defined yet, only the E2E header is required
 
@@ -264,6 +267,8 @@ class E2EChecker:
 
 
 def _time(name: str, value) -> float:
+    if type(value) is float and math.isfinite(value):   # the common case, without the ABC check
+        return value
     if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
         raise ValidationError(f"{name} must be a finite number of seconds, got {value!r:.80}")
     return float(value)

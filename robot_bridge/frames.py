@@ -320,19 +320,24 @@ def _verified(frame) -> tuple[int, int, int, int | None, int, int]:
     if not isinstance(frame, Frame):
         raise ValidationError(f"frame must be a Frame, got {type(frame).__name__}")
     kind, segment, index, robot_id = parse_id(frame.arbitration_id, frame.is_extended_id)
-    if kind == Kind.ESTOP:
+    if kind == _ESTOP:
         raise ValidationError(f"arbitration_id 0x{frame.arbitration_id:X}: kind 0 (emergency stop) is reserved")
-    where = _where(kind, segment, index)
+    data = frame.data
     if not _length_ok(kind, frame):
-        raise ValidationError(f"{where}payload length {len(frame.data)} is not valid for this kind"
+        raise ValidationError(f"{_where(kind, segment, index)}payload length {len(data)} is not valid for this kind"
                               f"{' (CAN FD)' if frame.is_fd else ''}")
-    expected = e2e_crc(frame.arbitration_id, frame.data[1:])
-    if frame.data[0] != expected:
-        raise ValidationError(f"{where}CRC mismatch: got 0x{frame.data[0]:02X}, expected 0x{expected:02X}")
-    counter = frame.data[1] & 0xF
+    expected = e2e_crc(frame.arbitration_id, data[1:])
+    if data[0] != expected:
+        raise ValidationError(f"{_where(kind, segment, index)}CRC mismatch: got 0x{data[0]:02X}, "
+                              f"expected 0x{expected:02X}")
+    counter = data[1] & 0xF
     if counter >= COUNTER_MODULUS:
-        raise ValidationError(f"{where}alive counter must be in 0..14, got {counter}")
-    return kind, segment, index, robot_id, counter, frame.data[1] >> 4
+        raise ValidationError(f"{_where(kind, segment, index)}alive counter must be in 0..14, got {counter}")
+    return kind, segment, index, robot_id, counter, data[1] >> 4
+
+
+_ESTOP, _COMMAND, _FEEDBACK = int(Kind.ESTOP), int(Kind.COMMAND), int(Kind.FEEDBACK)
+_NODE_STATES = len(NodeState)
 
 
 def decode(frame: Frame) -> CommandFrame | FeedbackFrame | HeartbeatFrame:
@@ -348,9 +353,13 @@ def decode(frame: Frame) -> CommandFrame | FeedbackFrame | HeartbeatFrame:
         field, an unknown node state, a joint index beyond 15. Never any other exception.
     """
     kind, segment, index, robot_id, counter, nibble = _verified(frame)
-    where = _where(kind, segment, index)
-    values = np.frombuffer(frame.data, dtype="<i2", offset=_HEADER) if len(frame.data) > _HEADER else ()
-    if kind == Kind.COMMAND:
+    data = frame.data
+    if kind == _FEEDBACK:   # the most frequent frame: plain ints, no array
+        raw = int.from_bytes(data[_HEADER:_HEADER + 2], "little", signed=True)
+        return FeedbackFrame(segment, index, raw * LSB_M, FeedbackStatus(nibble), counter, robot_id)
+    if kind == _COMMAND:
+        where = _where(kind, segment, index)
+        values = np.frombuffer(data, dtype="<i2", offset=_HEADER) if len(data) > _HEADER else ()
         if nibble != 0:
             raise ValidationError(f"{where}bits 4..7 of byte 1 must be 0, got {nibble}")
         if frame.is_fd and index != 0:
@@ -360,11 +369,8 @@ def decode(frame: Frame) -> CommandFrame | FeedbackFrame | HeartbeatFrame:
             raise ValidationError(f"{where}joints {first}..{first + len(values) - 1} exceed joint index 15")
         targets = tuple(float(x) for x in position_m_from_raw(values))
         return CommandFrame(segment, index, first, targets, counter, robot_id, frame.is_fd)
-    if kind == Kind.FEEDBACK:
-        return FeedbackFrame(segment, index, float(position_m_from_raw(values[0])), FeedbackStatus(nibble),
-                             counter, robot_id)
-    if nibble >= len(NodeState):
-        raise ValidationError(f"{where}node state must be in 0..{len(NodeState) - 1}, got {nibble}")
+    if nibble >= _NODE_STATES:
+        raise ValidationError(f"{_where(kind, segment, index)}node state must be in 0..{_NODE_STATES - 1}, got {nibble}")
     return HeartbeatFrame(segment, index, NodeState(nibble), counter, robot_id)
 
 def check_robot_fits_protocol(robot: RobotConfig) -> None:
