@@ -189,40 +189,73 @@ def hop_latency(count: int = 3000, rate_hz: float = 1000.0, payload_size: int = 
             "round_trip_us": {"p50": float(np.percentile(rt, 50)), "p99": float(np.percentile(rt, 99))}}
 
 
-def bridge_bench(rates_hz=(100.0, 1000.0), segments: int = 4, seconds: float = 8.0, progress=print) -> list[dict]:
-    """Controller publish -> command frame written, and the bridge's CPU time per segment per cycle.
+def _bridge_hops(stats) -> list[tuple[str, dict]]:
+    """The hops of the chain with the bridge as the plant, in the order a sample travels them."""
+    b, c, t = (stats[k]["latency_us"] for k in ("bridge", "controller", "trajectory"))
+    return [("feedback frame -> measured published (bridge)", b.get("feedback_to_measured", {})),
+            ("measured: bridge -> controller", c.get("measured", {})),
+            ("measured stamp -> command published", c.get("measured_to_command", {})),
+            ("command: controller -> bridge", b.get("command", {})),
+            ("command stamp -> frame written (bridge)", b.get("command_to_frame", {})),
+            ("desired: age when the controller uses it", c.get("desired_age", {})),
+            ("measured: age when the trajectory reads it", t.get("measured_age", {}))]
 
-    The chain runs with the bridge and its in-process simulated bus as the plant. The latency
-    is the bridge's ``command_to_frame`` (command ``stamp`` -> the last frame of that command
-    handed to the bus). The bridge's CPU time includes its simulated actuators (1 ms steps) and
-    its share of Zenoh; it is also reported with the actuator simulation measured alone.
+
+def bridge_bench(rates_hz=(100.0, 1000.0), segments: int = 4, seconds: float = 8.0, progress=print) -> list[dict]:
+    """The chain with the bridge and its in-process simulated bus as the plant: latencies and CPU.
+
+    Per rate: ``sense_to_frame_us`` (the bridge's ``sense_to_frame``: first feedback frame of a
+    measured set -> the last frame of the command computed from it written), ``hops_us`` (every
+    hop, from the receivers' stats), ``command_to_frame_us``, and ``cpu_pct`` per process in
+    percent of one core, with the simulated bus (the ``actuator-sim`` thread, its own CPU clock)
+    taken out of the bridge's figure. A rate the chain does not come up at is reported as an
+    ``error`` row, not an exception.
     """
     rows = []
     for rate in rates_hz:
         system = _System(segments, 1.0 / rate, plant="bridge")
         try:
-            system.wait_ready()
+            try:
+                system.wait_ready()
+            except RuntimeError as exc:
+                rows.append({"rate_hz": rate, "segments": segments, "error": str(exc)})
+                progress(f"  {rate:6.0f} Hz, {segments} segments: {exc}")
+                continue
             system.goto_all(segments)
-            pid = system.pids["bridge"]
-            cpu0, t0 = _cpu_s(pid), time.monotonic()
+            time.sleep(1.0)   # the motion is under way
+            cpu0 = {name: _cpu_s(pid) for name, pid in system.pids.items()}
+            sim0 = system.stats["bridge"]["detail"].get("actuator_sim_cpu_s", 0.0)
+            t0 = time.monotonic()
             frames0 = system.stats["bridge"]["detail"].get("frames_sent", 0)
             time.sleep(seconds)
-            cpu, wall = _cpu_s(pid) - cpu0, time.monotonic() - t0
+            wall = time.monotonic() - t0
+            cpu = {name: 100.0 * (_cpu_s(pid) - cpu0[name]) / wall for name, pid in system.pids.items()}
             st = system.stats["bridge"]
-            lat = st["latency_us"].get("command_to_frame", {})
-            cycles = rate * wall
-            row = {"rate_hz": rate, "segments": segments, "command_to_frame_us": lat,
-                   "bridge_cpu_fraction": cpu / wall,
-                   "bridge_cpu_us_per_segment_cycle": 1e6 * cpu / (cycles * segments),
+            sim_pct = 100.0 * (st["detail"].get("actuator_sim_cpu_s", 0.0) - sim0) / wall
+            cpu["bridge"] -= sim_pct
+            cpu["actuator-sim (in the bridge)"] = sim_pct
+            lat = st["latency_us"]
+            row = {"rate_hz": rate, "segments": segments,
+                   "sense_to_frame_us": lat.get("sense_to_frame", {}),
+                   "command_to_frame_us": lat.get("command_to_frame", {}),
+                   "hops_us": dict(_bridge_hops(system.stats)),
+                   "cpu_pct": cpu,
                    "frames_per_s": (st["detail"].get("frames_sent", 0) - frames0) / wall}
             rows.append(row)
-            progress(f"  {rate:6.0f} Hz, {segments} segments: command -> frame p50 {lat.get('p50', float('nan')):6.0f} us "
-                     f"p99 {lat.get('p99', float('nan')):6.0f} us; bridge process CPU {100 * cpu / wall:5.1f}% = "
-                     f"{row['bridge_cpu_us_per_segment_cycle']:6.1f} us per segment per cycle "
-                     f"(incl. the simulated bus); {row['frames_per_s']:.0f} frames/s")
+            s2f = row["sense_to_frame_us"]
+            services = sum(v for k, v in cpu.items() if not k.startswith("actuator-sim"))
+            progress(f"  {rate:6.0f} Hz, {segments} segments: sense -> frame p50 {s2f.get('p50', float('nan')):6.0f} us "
+                     f"p99 {s2f.get('p99', float('nan')):6.0f} us; CPU: services {services:5.1f}% of a core "
+                     f"({', '.join(f'{k} {v:.1f}' for k, v in cpu.items() if not k.startswith('actuator-sim'))}), "
+                     f"simulated bus {sim_pct:.1f}%; {row['frames_per_s']:.0f} frames/s")
         finally:
             system.close()
     return rows
+
+
+def _multiple(lat: dict, bare_p50: float) -> str:
+    p50 = lat.get("p50", float("nan"))
+    return f"{p50 / bare_p50:6.1f} x bare" if bare_p50 > 0 else ""
 
 
 def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, realtime_priority: int = 0,
@@ -236,16 +269,30 @@ def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, r
     if realtime_priority:
         os.environ["CLARKE_REALTIME_PRIORITY"] = str(realtime_priority)
         progress(f"control threads at SCHED_FIFO priority {realtime_priority}")
-    if only in ("all", "bridge"):
-        progress("== robot bridge: controller publish -> command frame written, bridge CPU")
-        results["bridge"] = bridge_bench(seconds=seconds, progress=progress)
-        if only == "bridge":
-            return results
     hop = hop_latency()
     results["hop"] = hop
+    results["bare_hop_us"] = hop["one_way_us"]
+    bare = hop["one_way_us"]["p50"]
     progress(f"== publish -> receive between two processes on loopback, 1 kHz, 90-byte payload, n={hop['count']}")
     progress(f"  one way      p50 {hop['one_way_us']['p50']:8.0f} us   p99 {hop['one_way_us']['p99']:8.0f} us")
     progress(f"  round trip   p50 {hop['round_trip_us']['p50']:8.0f} us   p99 {hop['round_trip_us']['p99']:8.0f} us")
+    if only in ("all", "bridge"):
+        progress("== the chain with the robot bridge (simulated bus in-process) as the plant, during a motion")
+        rows = bridge_bench(seconds=seconds, progress=progress)
+        results["bridge"] = rows
+        first = next((r for r in rows if r["rate_hz"] == 100.0 and "error" not in r), None)
+        if first is not None:
+            results["sense_to_frame_us"] = first["sense_to_frame_us"]
+            results["hops_us"] = {k: {q: v[q] for q in ("p50", "p99") if q in v} for k, v in first["hops_us"].items()}
+            results["cpu_pct"] = first["cpu_pct"]
+            progress("  hops at 100 Hz x 4 segments (receipt - stamp; p50 as a multiple of the bare hop's p50):")
+            for name, lat in first["hops_us"].items():
+                progress(f"    {name:<48} p50 {lat.get('p50', float('nan')):8.0f} us  p99 {lat.get('p99', float('nan')):8.0f} us"
+                         f"  {_multiple(lat, bare)}")
+            progress(f"    {'sense -> frame (bridge)':<48} p50 {first['sense_to_frame_us'].get('p50', float('nan')):8.0f} us"
+                     f"  p99 {first['sense_to_frame_us'].get('p99', float('nan')):8.0f} us  {_multiple(first['sense_to_frame_us'], bare)}")
+        if only == "bridge":
+            return results
     progress("== receipt - stamp per hop in the running chain, 4 segments at 100 Hz, during a motion")
     progress("   (polled inputs, i.e. command at the plant and measured at the trajectory, wait for the next tick)")
     system = _System(4, 0.01)
@@ -280,7 +327,9 @@ def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, r
             measured = c["received"].get("measured", 0) - base_rx.get("measured", 0)
             row["controller"] = {"commands": commands, "measured": measured,
                                  "measured_to_command_p99_us": c["latency_us"].get("measured_to_command", {}).get("p99")}
-            ok = max(row["trajectory"]["late_pct"], row["sim-plant"]["late_pct"]) < 0.1
+            row["late_pct"] = {service: row[service]["late_pct"] for service in ("trajectory", "sim-plant")}
+            ok = max(row["late_pct"].values()) < 0.1
+            row["sustained"] = ok
             progress(f"  {S:>2} segments: trajectory late {row['trajectory']['late_pct']:.3f}% of "
                      f"{row['trajectory']['cycles']}, plant late {row['sim-plant']['late_pct']:.3f}% of "
                      f"{row['sim-plant']['cycles']}, controller {commands} commands / {measured} measured, "

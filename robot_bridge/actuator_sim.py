@@ -149,6 +149,7 @@ class SimulatedActuators:
         self.origin_s: float | None = None
         self.steps_done = 0
         self.max_lateness_s = 0.0
+        self.cpu_s = 0.0   # CPU time of run()'s thread [s]
         self._feedback_due: _Due | None = None
         self._heartbeat_due: _Due | None = None
 
@@ -215,11 +216,13 @@ class SimulatedActuators:
     # ------------------------------------------------------------ stats
     def snapshot(self) -> dict:
         """What a stats reader needs, as plain data: ``counts`` (a copy of :attr:`counts`), the
-        faults in force, the number of delayed frames waiting, the simulated time [s] and the
-        largest lateness of a pass so far [s]."""
+        faults in force, the number of delayed frames waiting, the simulated time [s], the
+        largest lateness of a pass so far [s] and the CPU time of :meth:`run`'s thread so far [s]
+        (embedded in the bridge, this is the simulated bus's share of the bridge's CPU)."""
         with self.lock:
             return {"counts": dict(self.counts), "faults": self._faults(), "delayed_frames": len(self.delayed),
-                    "sim_time_s": self.steps_done * self.step_s, "max_lateness_s": self.max_lateness_s}
+                    "sim_time_s": self.steps_done * self.step_s, "max_lateness_s": self.max_lateness_s,
+                    "cpu_s": self.cpu_s}
 
     # ------------------------------------------------------------ bus
     def handle(self, frame: Frame, now_s: float) -> None:
@@ -368,7 +371,9 @@ class SimulatedActuators:
         actuator-sim service puts it into its stats).
         """
         due = time.monotonic()
+        cpu0 = time.thread_time()
         while not stop.is_set():
+            self.cpu_s = time.thread_time() - cpu0
             frames = self._receive()
             now = time.monotonic()   # read after the bus, right before the sends it decides
             lateness = now - due

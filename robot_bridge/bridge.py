@@ -36,6 +36,7 @@ alive counters); and the hardware interface, :mod:`robot_bridge.bus`.
 
 from __future__ import annotations
 
+import collections
 import math
 import threading
 import time
@@ -122,6 +123,9 @@ class _Segment:
         self.recover_from_measured = False
         self.measured_clarke: np.ndarray | None = None
         self.feedback = _FeedbackSet(n)
+        # (published [ns, CLOCK_REALTIME], bus time of its first feedback frame [s]) of the last
+        # measured messages: a command is matched to the newest published before its stamp.
+        self.measured_sent: collections.deque = collections.deque(maxlen=8)
 
 
 class Bridge:
@@ -281,6 +285,9 @@ class Bridge:
                 done = time.time_ns()
                 self.svc.stats.latency("command_to_frame", (done - msg["stamp"]) * 1e-9)
                 self.svc.stats.latency("command_in_bridge", (done - seg.pending_rx_ns) * 1e-9)
+                sensed = next((rx for sent, rx in reversed(seg.measured_sent) if sent <= msg["stamp"]), None)
+                if sensed is not None:
+                    self.svc.stats.latency("sense_to_frame", done * 1e-9 - sensed)
         return True
 
     def send_due(self) -> float:
@@ -385,6 +392,7 @@ class Bridge:
                 clarke = self.transmission[s].clarke(joints)
                 seg.measured_clarke = clarke
                 publish = (clarke, joints, feedback.first_rx_s)
+                seg.measured_sent.append((time.time_ns(), feedback.first_rx_s))
         if publish is not None:
             # Stamped with the bus time of the set's first feedback frame: the time the value
             # refers to, however long it then waited here (that wait shows as its age downstream).
@@ -439,7 +447,9 @@ def main(robot: RobotConfig, settings: Settings) -> int:
                                        or EMBEDDED_FEEDBACK_SAMPLES * ts)
                 sim = SimulatedActuators(robot, sim_settings, sim_bus)
                 serve_faults(svc, robot, sim)
-                threads.append(threading.Thread(target=sim.run, args=(svc.stop,), name="actuator-sim", daemon=True))
+                threads.append(threading.Thread(
+                    target=sim.run, args=(svc.stop,), name="actuator-sim", daemon=True,
+                    kwargs={"on_heartbeat": lambda snap: svc.stats.detail.update(actuator_sim_cpu_s=snap["cpu_s"])}))
             bridge = Bridge(svc, robot, settings, segments, bus)
             svc.subscribe_segments("command", segments, on_message=bridge.on_command)
             threads.append(threading.Thread(target=bridge.rx_loop, name="bridge-rx", daemon=True))
