@@ -69,6 +69,7 @@ class Settings:
     max_age_s: float = 0.5                    # messages older than this are stale
     max_future_s: float = 0.05                # messages stamped further ahead are rejected (clock skew)
     measured_max_age_samples: float = 3.0     # controller: measured older than this many samples is ignored
+    controller_delay_compensation: str = "predict"  # controller: "predict" measured to now (PT1 model), or "none"
     goal_max_lead_s: float = 5.0              # trajectory: a goal may start at most this far ahead of now
     stats_period_s: float = 1.0
     planner_source: str = "command"           # "command" (clarke goto) or "sampler" (Sec. III)
@@ -174,7 +175,7 @@ INT_RANGES = {"planner_seed": (0, None), "plant_seed": (0, None), "encoder_n": (
 #: Settings that take one of a few words.
 CHOICES = {"zenoh_mode": ZENOH_MODES, "planner_source": ("command", "sampler"), "encoder_target": ("goal", "desired"),
            "can_interface": ("virtual", "socketcan"), "security": ("off", "on"),
-           "bus_protocol": ("clarke", "canopen")}
+           "bus_protocol": ("clarke", "canopen"), "controller_delay_compensation": ("predict", "none")}
 
 
 def parse_segments(spec: str, count: int, name: str = "segments") -> list[int]:

@@ -47,6 +47,8 @@ error when the sampled closed loop with the given plant model would be unstable.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .errors import ValidationError
@@ -169,3 +171,69 @@ class ClarkeController:
                 finite_array(name, value)
             raise ValidationError("controller output overflowed")
         return u
+
+
+class DelayCompensator:
+    """The plant's Clarke coordinates at a control step, predicted from an older measurement.
+
+    A networked controller acts at time :math:`t` on a measurement stamped :math:`t_m < t`: the
+    sensing time, plus the wait in the bridge and the network hops (several milliseconds, more
+    on a busy machine or across hosts). A P loop closed on that value sees a delayed plant, and
+    at Table I's :math:`k_p = 10` its damping falls quickly with the delay: the largest root of
+    :math:`z^{d+1} - a z^d + (1-a) k_p` is 0.46 for no delay at 10 ms and 0.70, 0.93, 1.01 for
+    one, two and three samples (``tests/vcan/test_hil.py`` has the table).
+
+    The plant model the pre-compensation already uses, two decoupled PT1 elements on the
+    manifold (see this module's notes), moves the measurement forward over the delay with the
+    commands this controller sent meanwhile, each held from when it was sent (a Smith
+    predictor):
+
+    .. math:: \\bar\\rho(\\tau_{i+1}) = \\bar u_i + (\\bar\\rho(\\tau_i) - \\bar u_i)\\,e^{-(\\tau_{i+1}-\\tau_i)/T_1}
+
+    over the pieces :math:`[\\tau_i, \\tau_{i+1}]` of :math:`[t_m, t]` in which command
+    :math:`\\bar u_i` was in force. The prediction is anchored on every measurement, so a model
+    error changes the transient only: with the commands at rest the prediction is the
+    measurement itself, and the final position is unchanged. Before the first recorded command
+    (start, or after :meth:`reset`) nothing is predicted. The horizon is capped at
+    ``max_horizon_s``: a measurement that old is refused by the controller's age rule anyway.
+    """
+
+    def __init__(self, time_constant_s: float, max_horizon_s: float = 0.1, history: int = 64):
+        self.time_constant_s = positive("time_constant_s", time_constant_s)
+        self.max_horizon_s = positive("max_horizon_s", max_horizon_s)
+        self._history: list[tuple[float, float, float]] = []   # (sent [s], u_re, u_im), oldest first
+        self._limit = int(history)
+
+    def reset(self) -> None:
+        """Forget the commands (the loop restarts, e.g. after a measurement timeout)."""
+        self._history.clear()
+
+    def record(self, sent_s: float, command) -> None:
+        """Command ``(re, im)`` [m] sent at ``sent_s`` [s]; it holds until the next one."""
+        self._history.append((float(sent_s), float(command[0]), float(command[1])))
+        if len(self._history) > self._limit:
+            del self._history[: len(self._history) - self._limit]
+
+    def predict(self, measured, measured_s: float, now_s: float) -> np.ndarray:
+        """The prediction at ``now_s`` [s] of ``measured`` ``(re, im)`` [m] stamped ``measured_s``; shape (2,)."""
+        re, im = float(measured[0]), float(measured[1])
+        hist = self._history
+        start = max(measured_s, now_s - self.max_horizon_s)
+        if now_s <= start or not hist or hist[0][0] > now_s:
+            return np.array([re, im])
+        # the command in force at `start`: the last one sent at or before it (none: from the first)
+        i = 0
+        while i + 1 < len(hist) and hist[i + 1][0] <= start:
+            i += 1
+        tau = max(start, hist[i][0])
+        t1 = self.time_constant_s
+        while True:
+            _, u_re, u_im = hist[i]
+            end = hist[i + 1][0] if i + 1 < len(hist) and hist[i + 1][0] < now_s else now_s
+            if end > tau:
+                k = math.exp(-(end - tau) / t1)
+                re, im = u_re + (re - u_re) * k, u_im + (im - u_im) * k
+                tau = end
+            if end >= now_s:
+                return np.array([re, im])
+            i += 1

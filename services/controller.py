@@ -4,6 +4,11 @@ Runs the P controller with pre-compensation (``k_p`` of Table I) or the PD contr
 (``k_d_s > 0``) of :mod:`common.control` once per fresh ``measured`` message, with the latest
 ``desired``. Rules that keep the robot safe when a neighbour fails:
 
+- with ``controller_delay_compensation = "predict"`` (default) the measurement is moved forward
+  from its stamp to the moment of the step with the PT1 model and the commands sent meanwhile
+  (:class:`common.control.DelayCompensator`): the loop then keeps its damping when
+  measurements arrive late (issue 12: at Table I's ``k_p`` the uncompensated loop rings from
+  about 15 ms of delay and diverges at 25 ms, see tests/unit/test_delay_compensation.py);
 - ``measured`` older than ``measured_max_age_samples`` sample times (stamp to the moment it is
   used; default 3) is rejected as ``stale``: the loop never closes on an old position;
 - no ``desired`` yet: no command (the bridge holds);
@@ -29,7 +34,7 @@ import numpy as np
 
 from common import keys
 from common.config import Settings
-from common.control import ClarkeController
+from common.control import ClarkeController, DelayCompensator
 from common.robot import RobotConfig
 
 from .runtime import Service
@@ -44,6 +49,8 @@ class _Loop:
         fw = robot.framework
         self.svc, self.settings, self.segments = svc, settings, segments
         self.ctl = {s: ClarkeController(fw.k_p, robot.plant.time_constant_s, ts, k_d=fw.k_d_s) for s in segments}
+        self.predictor = ({s: DelayCompensator(robot.plant.time_constant_s) for s in segments}
+                          if settings.controller_delay_compensation == "predict" else None)
         self.out = {s: svc.publisher(keys.segment_key(robot.name, s, "command"), "command") for s in segments}
         self.timed_out = {s: True for s in segments}
         self.stale_desired = {s: False for s in segments}
@@ -63,10 +70,16 @@ class _Loop:
             if self.timed_out[s]:
                 self.timed_out[s] = False
                 self.ctl[s].reset()
+                if self.predictor is not None:
+                    self.predictor[s].reset()
                 svc.log.info("segment %d: measurements %s: commanding", s,
                              "resumed" if svc.stats.events.get("measured_timeout") else "arrived")
             pos = np.array([d["position"]])
-            measured_pos = np.array([msg["position"]])
+            now_s = time.time_ns() * 1e-9
+            if self.predictor is not None:
+                measured_pos = self.predictor[s].predict(msg["position"], msg["stamp"] * 1e-9, now_s)[None]
+            else:
+                measured_pos = np.array([msg["position"]])
             self.stale_desired[s] = desired[s].stamp_age_s(now) > self.settings.desired_timeout_s
             if self.stale_desired[s]:
                 svc.stats.count("events", "desired_stale_hold")
@@ -74,6 +87,8 @@ class _Loop:
             else:
                 u = self.ctl[s].step(pos, np.array([d["velocity"]]), np.array([d["acceleration"]]), measured_pos)
             self.out[s].put(position=u[0])
+            if self.predictor is not None:
+                self.predictor[s].record(now_s, u[0])
         svc.stats.latency("measured_to_command", (time.time_ns() - msg["stamp"]) * 1e-9)
 
     def watch(self, now: int) -> tuple[list[int], list[int]]:
