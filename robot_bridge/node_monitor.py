@@ -36,7 +36,10 @@ STARTUP_GRACE_PERIODS = 3.0
 #: ... and at least this long [s].
 STARTUP_GRACE_S = 2.0
 #: A tick later than this many tick periods after the one before: the monitor stood still.
-STALL_TICKS = 2.0
+#: Issue 13's pauses were 29-34 periods; at 2 periods the emulated VM's frequent hiccups of a few
+#: periods each moved the heartbeats on so often that a silenced node was reported 5.9 s after
+#: its last heartbeat instead of within 4.2 s (CI, issue 12's stop): only real stalls count.
+STALL_TICKS = 5.0
 
 
 def grace_for_period(heartbeat_period_s: float) -> float:

@@ -4,7 +4,7 @@ import logging
 
 import pytest
 
-from robot_bridge.node_monitor import STARTUP_GRACE_PERIODS, STARTUP_GRACE_S, NodeMonitor, grace_for_period
+from robot_bridge.node_monitor import STALL_TICKS, STARTUP_GRACE_PERIODS, STARTUP_GRACE_S, NodeMonitor, grace_for_period
 
 HB = 0.1   # heartbeat period [s]; silent after 1.5 * HB
 
@@ -133,11 +133,12 @@ def test_a_pause_of_the_monitor_itself_is_no_silence(caplog):
     assert not mon.silent and "silent" not in caplog.text
     assert mon.stats.counts["events", "monitor_stalled"] == 1
     mon.heard((0, 1), 0.45)                                # (0, 1)'s heartbeat read after the pause
-    # (0, 0): last heard at 0.0, moved on by 0.44 - 0.09 - 2 * 0.01 = 0.33 s: silent after 0.33 + 0.15
-    for t in (0.45, 0.46, 0.47, 0.48):
+    # (0, 0): last heard at 0.0, moved on by 0.44 - 0.09 - STALL_TICKS * 0.01: silent 0.15 s after that
+    shift = 0.44 - 0.09 - STALL_TICKS * 0.01
+    for t in (0.45, 0.46, 0.47, 0.48, 0.49, 0.50, 0.51, 0.52):
+        mon.heard((0, 1), t)
         mon.tick(t)
-    assert not mon.silent
-    mon.tick(0.49)
+        assert mon.silent == ({(0, 0)} if t - shift > 0.15 + 1e-9 else set()), t
     assert mon.silent == {(0, 0)}
 
 
