@@ -180,8 +180,9 @@ class DelayCompensator:
     sensing time, plus the wait in the bridge and the network hops (several milliseconds, more
     on a busy machine or across hosts). A P loop closed on that value sees a delayed plant, and
     at Table I's :math:`k_p = 10` its damping falls quickly with the delay: the largest root of
-    :math:`z^{d+1} - a z^d + (1-a) k_p` is 0.46 for no delay at 10 ms and 0.70, 0.93, 1.01 for
-    one, two and three samples (``tests/vcan/test_hil.py`` has the table).
+    :math:`z^{d+1} - a z^d + (1-a) k_p` (:math:`T_s` = 10 ms, :math:`T_1` = 200 ms) is 0.46 for no
+    delay and 0.70, 0.93, 1.01 for one, two and three samples (``tests/vcan/test_hil.py`` has the
+    same for the VM's 20 ms feedback period).
 
     The plant model the pre-compensation already uses, two decoupled PT1 elements on the
     manifold (see this module's notes), moves the measurement forward over the delay with the

@@ -250,9 +250,6 @@ class SimulatedActuators:
             self.targets[segment][cmd.first_joint:cmd.first_joint + len(values)] = values
         self.counts["commands"] += 1
 
-    def _send(self, frame: Frame) -> None:
-        self._send_all((frame,))
-
     def _send_all(self, frames) -> None:
         """Send a round of frames with one call to the bus; a failure counts once (``send_errors``)."""
         if not frames:

@@ -17,7 +17,7 @@ python-can's ``BusABC``). Back-ends, chosen by :func:`open_bus` from configurati
     frames, python-can's own ``virtual`` buses of that channel included. The embedded default
     where the kernel has no SocketCAN: the bridge then runs the simulated actuator bus inside
     its own process. Lean (no copy, filters applied on hand-over): see virtual_bus.py.
-    (:class:`VirtualCanBus`, python-can's ``virtual`` interface as it is, stays for comparison.)
+
 
 ``CanBus(interface, channel, ...)`` is kept as a call: it is :func:`open_bus`.
 
@@ -101,6 +101,37 @@ class CanBus(metaclass=_BusMeta):
         self.close()
 
 
+class CandumpLog:
+    """A bus's mirror to a candump-format log (python-can's writer); senders and the receiver share it."""
+
+    def __init__(self, channel: str):
+        self.channel = channel
+        self._writer = None
+        self._lock = threading.Lock()
+
+    @property
+    def active(self) -> bool:
+        """Whether a log is open."""
+        return self._writer is not None
+
+    def open(self, path: str) -> None:
+        """Start mirroring to ``path``."""
+        self._writer = can.CanutilsLogWriter(path, channel=self.channel)
+
+    def write(self, msg: can.Message) -> None:
+        """Append one frame (``msg.is_rx`` tells the direction)."""
+        with self._lock:
+            if self._writer is not None:
+                self._writer.on_message_received(msg)
+
+    def close(self) -> None:
+        """Close the log (idempotent)."""
+        with self._lock:
+            if self._writer is not None:
+                self._writer.stop()
+                self._writer = None
+
+
 class _PythonCanBus(CanBus):
     """A back-end over one python-can interface (``interface`` names it)."""
 
@@ -116,12 +147,11 @@ class _PythonCanBus(CanBus):
                                 receive_own_messages=receive_own_messages, can_filters=can_filters)
         except (can.CanError, OSError, ValueError) as exc:
             raise BusError(f"cannot open {self.interface} bus {channel!r}: {exc}") from None
-        self._log_writer = None
-        self._log_lock = threading.Lock()  # senders and the receiver share the log
+        self._candump = CandumpLog(channel)
 
     def log_to(self, path: str) -> None:
         """Mirror every frame sent and received to a candump-format log (python-can's writer)."""
-        self._log_writer = can.CanutilsLogWriter(path, channel=self.channel)
+        self._candump.open(path)
 
     def send(self, frame: Frame, timeout: float | None = 0.01) -> None:
         """Put one frame on the bus (BusError when it cannot)."""
@@ -132,9 +162,9 @@ class _PythonCanBus(CanBus):
             self._bus.send(msg, timeout=timeout)
         except (can.CanError, OSError) as exc:
             raise BusError(f"send on {self.channel} failed: {exc}") from None
-        if self._log_writer is not None:
+        if self._candump.active:
             msg.is_rx = False
-            self._log(msg)
+            self._candump.write(msg)
 
     def recv(self, timeout: float) -> tuple[Frame, float] | None:
         """The next frame and its receive time [s], or None after ``timeout`` seconds."""
@@ -144,27 +174,14 @@ class _PythonCanBus(CanBus):
             raise BusError(f"receive on {self.channel} failed: {exc}") from None
         if msg is None or msg.is_error_frame or msg.is_remote_frame:
             return None
-        if self._log_writer is not None:
-            self._log(msg)
+        if self._candump.active:
+            self._candump.write(msg)
         return Frame(msg.arbitration_id, bytes(msg.data), msg.is_extended_id, msg.is_fd), msg.timestamp
-
-    def _log(self, msg) -> None:
-        with self._log_lock:
-            if self._log_writer is not None:
-                self._log_writer.on_message_received(msg)
 
     def close(self) -> None:
         """Shut the bus down."""
-        with self._log_lock:
-            if self._log_writer is not None:
-                self._log_writer.stop()
-                self._log_writer = None
+        self._candump.close()
         self._bus.shutdown()
-
-
-class VirtualCanBus(_PythonCanBus):
-    """python-can's in-process ``virtual`` bus (shared by channel name within one process)."""
-    interface = "virtual"
 
 
 class SocketCanBus(_PythonCanBus):
@@ -172,7 +189,6 @@ class SocketCanBus(_PythonCanBus):
     interface = "socketcan"
 
 
-_BACKENDS: dict[str, type[_PythonCanBus]] = {"socketcan": SocketCanBus, "virtual": VirtualCanBus}
 
 
 def open_python_can_bus(interface: str, channel: str, fd: bool = False):
@@ -194,4 +210,4 @@ def open_bus(interface: str, channel: str, fd: bool = False, receive_own_message
     if interface == "virtual":
         from .virtual_bus import InProcessBus   # it builds on this module
         return InProcessBus(channel, fd=fd, receive_own_messages=receive_own_messages, filters=filters)
-    return _BACKENDS[interface](channel, fd=fd, receive_own_messages=receive_own_messages, filters=filters)
+    return SocketCanBus(channel, fd=fd, receive_own_messages=receive_own_messages, filters=filters)

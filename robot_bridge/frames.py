@@ -41,8 +41,8 @@ from common.validate import finite_array
 
 from .can_ids import (FD_LENGTHS, MAX_JOINTS, Frame, Kind, _check_address, _flag, _int, check_robot_fits,
                       frame_id, parse_id)
-from .e2e import (_HEADER, COUNTER_MODULUS, AliveCounter, _check_counter, _counter_value, _length_ok, _seal,
-                  e2e_crc)
+from .e2e import (_COMMAND, _FEEDBACK, _HEADER, COUNTER_MODULUS, AliveCounter, _check_counter, _counter_value,
+                  _length_ok, _seal, e2e_crc)
 
 __all__ = [
     "FeedbackStatus", "NodeState", "CommandFrame", "FeedbackFrame", "HeartbeatFrame",
@@ -336,7 +336,7 @@ def _verified(frame) -> tuple[int, int, int, int | None, int, int]:
     return kind, segment, index, robot_id, counter, data[1] >> 4
 
 
-_ESTOP, _COMMAND, _FEEDBACK = int(Kind.ESTOP), int(Kind.COMMAND), int(Kind.FEEDBACK)
+_ESTOP = int(Kind.ESTOP)
 _NODE_STATES = len(NodeState)
 
 
@@ -358,15 +358,16 @@ def decode(frame: Frame) -> CommandFrame | FeedbackFrame | HeartbeatFrame:
         raw = int.from_bytes(data[_HEADER:_HEADER + 2], "little", signed=True)
         return FeedbackFrame(segment, index, raw * LSB_M, FeedbackStatus(nibble), counter, robot_id)
     if kind == _COMMAND:
-        where = _where(kind, segment, index)
         values = np.frombuffer(data, dtype="<i2", offset=_HEADER) if len(data) > _HEADER else ()
         if nibble != 0:
-            raise ValidationError(f"{where}bits 4..7 of byte 1 must be 0, got {nibble}")
+            raise ValidationError(f"{_where(kind, segment, index)}bits 4..7 of byte 1 must be 0, got {nibble}")
         if frame.is_fd and index != 0:
-            raise ValidationError(f"{where}a CAN FD command must have frame index 0, got {index}")
+            raise ValidationError(f"{_where(kind, segment, index)}a CAN FD command must have frame index 0, "
+                                  f"got {index}")
         first = JOINTS_PER_FRAME * index
         if first + len(values) > MAX_JOINTS and not frame.is_fd:
-            raise ValidationError(f"{where}joints {first}..{first + len(values) - 1} exceed joint index 15")
+            raise ValidationError(f"{_where(kind, segment, index)}joints {first}..{first + len(values) - 1} "
+                                  f"exceed joint index 15")
         targets = tuple(float(x) for x in position_m_from_raw(values))
         return CommandFrame(segment, index, first, targets, counter, robot_id, frame.is_fd)
     if nibble >= _NODE_STATES:

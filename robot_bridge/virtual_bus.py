@@ -36,7 +36,7 @@ import time
 import can
 from can.interfaces import virtual as _python_can_virtual
 
-from .bus import BusError, CanBus
+from .bus import BusError, CanBus, CandumpLog
 from .can_ids import Frame
 
 #: Frames an endpoint holds before the oldest is replaced: about 2.5 s of the paper robot's
@@ -96,8 +96,7 @@ class InProcessBus(CanBus):
         self.channel, self.fd = channel, fd
         self.receive_own_messages = receive_own_messages
         self._endpoint = _Endpoint(filters)
-        self._log_writer = None
-        self._log_lock = threading.Lock()
+        self._candump = CandumpLog(channel)
         self._open = True
         with _python_can_virtual.channels_lock:
             self._peers = _python_can_virtual.channels.setdefault(channel, [])
@@ -129,8 +128,8 @@ class InProcessBus(CanBus):
                     peer.push(frame, stamp)
                 else:  # a python-can VirtualBus's queue.Queue
                     peer.put(self._message(frame, stamp, is_rx=True), block=True, timeout=timeout)
-            if self._log_writer is not None:
-                self._log(self._message(frame, stamp, is_rx=False))
+            if self._candump.active:
+                self._candump.write(self._message(frame, stamp, is_rx=False))
 
     def _message(self, frame: Frame, stamp: float, is_rx: bool) -> can.Message:
         return can.Message(timestamp=stamp, arbitration_id=frame.arbitration_id, data=frame.data,
@@ -156,20 +155,15 @@ class InProcessBus(CanBus):
             queue = ep.queue
             n = min(len(queue), limit)
             got = [queue.popleft() for _ in range(n)]
-        if got and self._log_writer is not None:
+        if got and self._candump.active:
             for frame, stamp in got:
-                self._log(self._message(frame, stamp, is_rx=True))
+                self._candump.write(self._message(frame, stamp, is_rx=True))
         return got
 
     # ------------------------------------------------------------ log, close
     def log_to(self, path: str) -> None:
         """Mirror every frame sent and received to a candump-format log (python-can's writer)."""
-        self._log_writer = can.CanutilsLogWriter(path, channel=self.channel)
-
-    def _log(self, msg: can.Message) -> None:
-        with self._log_lock:
-            if self._log_writer is not None:
-                self._log_writer.on_message_received(msg)
+        self._candump.open(path)
 
     def _check_open(self) -> None:
         if not self._open:
@@ -177,10 +171,7 @@ class InProcessBus(CanBus):
 
     def close(self) -> None:
         """Leave the channel (and close the log)."""
-        with self._log_lock:
-            if self._log_writer is not None:
-                self._log_writer.stop()
-                self._log_writer = None
+        self._candump.close()
         if not self._open:
             return
         self._open = False
