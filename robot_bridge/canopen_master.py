@@ -189,6 +189,11 @@ class CanopenMaster:
         if not data:
             return
         drive.nmt = data[0]
+        # When it was on the bus, on the monotonic clock (the frame's receive stamp is wall time).
+        # A boot-up message counts as heard too: the drive's next heartbeat follows it by a
+        # whole period, and the last one before the reboot may be a period older still.
+        now = time.monotonic()
+        self.on_heartbeat(drive.key, now - max(0.0, time.time() - timestamp) if timestamp > 0 else now)
         if data[0] == cia402.NMT_BOOTUP:
             self._boot_seen.add(drive.joint.node_id)
             if self.started:
@@ -199,9 +204,6 @@ class CanopenMaster:
             return
         if self.started and data[0] != cia402.NMT_OPERATIONAL:   # stopped or pre-operational: no PDOs
             self._fault(drive, "nmt_state")
-        # When it was on the bus, on the monotonic clock (the frame's receive stamp is wall time).
-        now = time.monotonic()
-        self.on_heartbeat(drive.key, now - max(0.0, time.time() - timestamp) if timestamp > 0 else now)
 
     def _on_tpdo(self, drive: Drive, data, timestamp: float) -> None:
         if len(data) != PDO_LAYOUT.size:
@@ -364,6 +366,11 @@ class CanopenMaster:
                 self.network.unsubscribe(pdo.cob_id, pdo.on_message)
         period_ms = max(1, int(round(self.heartbeat_period_s * 1e3)))
         self._write(drive, cia402.PRODUCER_HEARTBEAT, 0, period_ms)
+        # A write of 0x1017 restarts the drive's heartbeat timer (CiA 301): its next heartbeat
+        # comes a whole period after the write. The SDO answer is a sign of life, so the
+        # supervision restarts here too; otherwise a drive re-configured by reset-faults could be
+        # judged silent up to two periods after its last heartbeat, and fault the robot again.
+        self.on_heartbeat(drive.key, time.monotonic())
         # Consumer heartbeat on the drive: the master's heartbeat, so the drive faults by itself
         # (EMCY 0x8130) when the bridge is gone for MASTER_HEARTBEAT_TIMEOUT_PERIODS periods.
         timeout_ms = min(0xFFFF, MASTER_HEARTBEAT_TIMEOUT_PERIODS * period_ms)

@@ -25,15 +25,18 @@ TIMEOUT_S = 10.0
 class Rig:
     """Master (seam bus + receive thread), drives and an observer on one virtual channel."""
 
-    def __init__(self, robot, sim_robot=None, faults=None):
+    def __init__(self, robot, sim_robot=None, faults=None, heartbeat_period_s: float = 0.1):
         self.channel = f"master-{uuid.uuid4().hex}"
         self.bus = open_bus("virtual", self.channel)
         self.sim_bus = can.Bus(interface="virtual", channel=self.channel)
         self.observer = can.Bus(interface="virtual", channel=self.channel)
-        self.sim = SimulatedDrives(sim_robot or robot, Settings(), self.sim_bus, faults=faults)
+        self.sim = SimulatedDrives(sim_robot or robot, Settings(heartbeat_period_s=heartbeat_period_s), self.sim_bus,
+                                   faults=faults)
         self.faults = []
-        self.master = CanopenMaster(self.bus, robot_drives(robot), 0.01, 0.1, sdo_timeout_s=2.0,
-                                    on_fault=lambda key, reason: self.faults.append((key, reason)))
+        self.heard = []     # (key, monotonic s) of every sign of life the master reports
+        self.master = CanopenMaster(self.bus, robot_drives(robot), 0.01, heartbeat_period_s, sdo_timeout_s=2.0,
+                                    on_fault=lambda key, reason: self.faults.append((key, reason)),
+                                    on_heartbeat=lambda key, t: self.heard.append((key, t)))
         self.stop = threading.Event()
         self.rx = threading.Thread(target=self._receive, daemon=True)
         self.rx.start()
@@ -175,3 +178,24 @@ def test_a_reboot_is_a_fault_and_the_reset_configures_the_drive_again(rig):
     assert {0x1400, 0x1600, 0x1800, 0x1A00, 0x1016, 0x1017, 0x6060, 0x60C2, 0x6065} <= written
     assert not rig.master._by_key[(0, 3)].needs_config
     assert rig.cycles(lambda: set(rig.master.detail()["drives"].values()) == {cia402.State.OPERATION_ENABLED.value})
+
+
+def test_a_rebooted_and_reconfigured_drive_is_heard_at_its_boot_up_and_at_the_heartbeat_write():
+    """Heartbeats 2 s apart: the boot-up message and the 0x1017 write of the reset restart the
+    supervision (the drive's next heartbeat is a whole period after either), so the silence of
+    up to two periods around a reboot is no node silent."""
+    rig = Rig(paper_demo(1), heartbeat_period_s=2.0)
+    try:
+        rig.master.start(TIMEOUT_S, TIMEOUT_S)
+        t_reboot = time.monotonic()
+        rig.sim.set_faults(reboot=[[0, 3]])
+        assert rig.cycles(lambda: rig.master.status())
+        after_boot = [t for key, t in rig.heard if key == (0, 3) and t >= t_reboot]
+        assert after_boot and after_boot[0] - t_reboot < 1.0, "the boot-up message was not taken as a sign of life"
+        t_reset = time.monotonic()
+        rig.master.reset_faults(TIMEOUT_S)
+        t_done = time.monotonic()
+        during = [t for key, t in rig.heard if key == (0, 3) and t_reset <= t <= t_done]
+        assert during, "the re-configuration's 0x1017 write did not restart the supervision"
+    finally:
+        rig.close()
