@@ -17,8 +17,7 @@ from robot_bridge import cia402
 from robot_bridge.tools.canopen_log import pdo_values
 from zenoh_harness import wait_for
 
-# Inside the emulated VM bin/test leaves these out (-m "not canopen_vm"): in CI there they failed
-# 2 of 8 (the emulator's stalls of seconds judged as dead drives); run them explicitly with
+# The CANopen HIL (marker canopen_vm) runs in the VM with the other vcan tests (bin/test); alone:
 # .ci/vm/run-in-vm.sh out/vm -- .venv/bin/python -m pytest tests/vcan -m canopen_vm -v -s
 pytestmark = [pytest.mark.vcan, pytest.mark.canopen_vm]
 F = FAULT_TIME_SCALE

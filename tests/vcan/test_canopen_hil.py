@@ -23,8 +23,7 @@ from zenoh_harness import wait_for
 from canopen_system import (DRIVES, F, FINAL_TOLERANCE_M, GOALS, RESULTS, ROBOT, TS, CanopenSystem,
                             assert_rpdos_only_to_enabled_drives, k)
 
-# Inside the emulated VM bin/test leaves these out (-m "not canopen_vm"): in CI there they failed
-# 2 of 8 (the emulator's stalls of seconds judged as dead drives); run them explicitly with
+# The CANopen HIL (marker canopen_vm) runs in the VM with the other vcan tests (bin/test); alone:
 # .ci/vm/run-in-vm.sh out/vm -- .venv/bin/python -m pytest tests/vcan -m canopen_vm -v -s
 pytestmark = [pytest.mark.vcan, pytest.mark.canopen_vm]
 
