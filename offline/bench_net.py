@@ -42,9 +42,14 @@ def _cpu_s(pid: int) -> float:
 
 
 class _System:
-    def __init__(self, segments: int, sample_time_s: float, plant: str = "sim-plant"):
-        self.endpoint = f"tcp/127.0.0.1:{_free_port()}"
-        env = dict(os.environ, CLARKE_ZENOH_CONNECT=self.endpoint, CLARKE_ROBOT=ROBOT,
+    """One robot's chain as real processes: a router (unless ``endpoint`` names one to join),
+    the plant, controller, trajectory and planner, and an observer session reading its stats."""
+
+    def __init__(self, segments: int, sample_time_s: float, plant: str = "sim-plant", robot: str = ROBOT,
+                 endpoint: str | None = None):
+        self.endpoint = endpoint or f"tcp/127.0.0.1:{_free_port()}"
+        self.robot, self.segments = robot, segments
+        env = dict(os.environ, CLARKE_ZENOH_CONNECT=self.endpoint, CLARKE_ROBOT=robot,
                    CLARKE_SAMPLE_TIME_S=str(sample_time_s), CLARKE_STATS_PERIOD_S="0.5",
                    CLARKE_LOG_LEVEL="WARNING")
         self.env = env
@@ -53,7 +58,8 @@ class _System:
         env["CLARKE_ROBOT_FILE"] = self.robot_file
         self.procs = []
         self.pids = {}
-        for service in ("router", plant, "controller", "trajectory", "planner"):
+        chain = (plant, "controller", "trajectory", "planner")
+        for service in chain if endpoint else ("router", *chain):
             self.procs.append(subprocess.Popen([sys.executable, "-m", "cli.main", "run", service], env=env,
                                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
             self.pids[service] = self.procs[-1].pid
@@ -65,7 +71,7 @@ class _System:
         conf.insert_json5("connect/endpoints", f'["{self.endpoint}"]')
         self.session = zenoh.open(conf)
         self.stats: dict[str, dict] = {}
-        self.sub = self.session.declare_subscriber(keys.stats_pattern(ROBOT), self._on_stats)
+        self.sub = self.session.declare_subscriber(keys.stats_pattern(robot), self._on_stats)
 
     def _on_stats(self, sample):
         msg = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
@@ -201,55 +207,117 @@ def _bridge_hops(stats) -> list[tuple[str, dict]]:
             ("measured: age when the trajectory reads it", t.get("measured_age", {}))]
 
 
-def bridge_bench(rates_hz=(100.0, 1000.0), segments: int = 4, seconds: float = 8.0, progress=print) -> list[dict]:
-    """The chain with the bridge and its in-process simulated bus as the plant: latencies and CPU.
+def _measure_bridge_chains(systems: list[_System], seconds: float) -> list[dict]:
+    """Measure chains with the bridge as the plant that run at the same time, during a motion.
 
-    Per rate: ``sense_to_frame_us`` (the bridge's ``sense_to_frame``: first feedback frame of a
-    measured set -> the last frame of the command computed from it written), ``hops_us`` (every
-    hop, from the receivers' stats), ``command_to_frame_us``, and ``cpu_pct`` per process in
-    percent of one core, with the simulated bus (the ``actuator-sim`` thread, its own CPU clock)
-    taken out of the bridge's figure. A rate the chain does not come up at is reported as an
-    ``error`` row, not an exception.
+    Per chain: ``sense_to_frame_us`` (the bridge's ``sense_to_frame``: first feedback frame of a
+    measured set -> the last frame of the command computed from it written),
+    ``command_to_frame_us``, ``hops_us`` (every hop, from the receivers' stats) and ``cpu_pct``
+    per process in percent of one core, with the simulated bus (the ``actuator-sim`` thread, its
+    own CPU clock) taken out of the bridge's figure.
+    """
+    for system in systems:
+        system.goto_all(system.segments)
+    time.sleep(1.0)   # the motions are under way
+    cpu0 = [{name: _cpu_s(pid) for name, pid in system.pids.items()} for system in systems]
+    sim0 = [system.stats["bridge"]["detail"].get("actuator_sim_cpu_s", 0.0) for system in systems]
+    frames0 = [system.stats["bridge"]["detail"].get("frames_sent", 0) for system in systems]
+    t0 = time.monotonic()
+    time.sleep(seconds)
+    wall = time.monotonic() - t0
+    rows = []
+    for system, c0, s0, f0 in zip(systems, cpu0, sim0, frames0):
+        cpu = {name: 100.0 * (_cpu_s(pid) - c0[name]) / wall for name, pid in system.pids.items()}
+        st = system.stats["bridge"]
+        sim_pct = 100.0 * (st["detail"].get("actuator_sim_cpu_s", 0.0) - s0) / wall
+        cpu["bridge"] -= sim_pct
+        cpu["actuator-sim (in the bridge)"] = sim_pct
+        lat = st["latency_us"]
+        rows.append({"robot": system.robot, "segments": system.segments,
+                     "sense_to_frame_us": lat.get("sense_to_frame", {}),
+                     "command_to_frame_us": lat.get("command_to_frame", {}),
+                     "hops_us": dict(_bridge_hops(system.stats)),
+                     "cpu_pct": cpu,
+                     "services_cpu_pct": sum(v for k, v in cpu.items() if not k.startswith("actuator-sim")),
+                     "frames_per_s": (st["detail"].get("frames_sent", 0) - f0) / wall,
+                     "node_silent": st["events"].get("node_silent", 0)})
+    return rows
+
+
+def _start_bridge_chains(robots: int, segments: int, sample_time_s: float) -> list[_System]:
+    """``robots`` chains with the bridge as the plant on one router (the first chain's), all up."""
+    systems: list[_System] = []
+    try:
+        for r in range(robots):
+            endpoint = systems[0].endpoint if systems else None
+            systems.append(_System(segments, sample_time_s, plant="bridge", robot=f"{ROBOT}{r or ''}",
+                                   endpoint=endpoint))
+        for system in systems:
+            system.wait_ready()
+    except BaseException:
+        for system in reversed(systems):
+            system.close()
+        raise
+    return systems
+
+
+def bridge_bench(rates_hz=(100.0, 1000.0), segments: int = 4, seconds: float = 8.0, progress=print) -> list[dict]:
+    """The chain with the bridge and its in-process simulated bus as the plant: latencies and CPU
+    per rate (:func:`_measure_bridge_chains`). A rate the chain does not come up at is reported
+    as an ``error`` row, not an exception.
     """
     rows = []
     for rate in rates_hz:
-        system = _System(segments, 1.0 / rate, plant="bridge")
         try:
-            try:
-                system.wait_ready()
-            except RuntimeError as exc:
-                rows.append({"rate_hz": rate, "segments": segments, "error": str(exc)})
-                progress(f"  {rate:6.0f} Hz, {segments} segments: {exc}")
-                continue
-            system.goto_all(segments)
-            time.sleep(1.0)   # the motion is under way
-            cpu0 = {name: _cpu_s(pid) for name, pid in system.pids.items()}
-            sim0 = system.stats["bridge"]["detail"].get("actuator_sim_cpu_s", 0.0)
-            t0 = time.monotonic()
-            frames0 = system.stats["bridge"]["detail"].get("frames_sent", 0)
-            time.sleep(seconds)
-            wall = time.monotonic() - t0
-            cpu = {name: 100.0 * (_cpu_s(pid) - cpu0[name]) / wall for name, pid in system.pids.items()}
-            st = system.stats["bridge"]
-            sim_pct = 100.0 * (st["detail"].get("actuator_sim_cpu_s", 0.0) - sim0) / wall
-            cpu["bridge"] -= sim_pct
-            cpu["actuator-sim (in the bridge)"] = sim_pct
-            lat = st["latency_us"]
-            row = {"rate_hz": rate, "segments": segments,
-                   "sense_to_frame_us": lat.get("sense_to_frame", {}),
-                   "command_to_frame_us": lat.get("command_to_frame", {}),
-                   "hops_us": dict(_bridge_hops(system.stats)),
-                   "cpu_pct": cpu,
-                   "frames_per_s": (st["detail"].get("frames_sent", 0) - frames0) / wall}
-            rows.append(row)
-            s2f = row["sense_to_frame_us"]
-            services = sum(v for k, v in cpu.items() if not k.startswith("actuator-sim"))
-            progress(f"  {rate:6.0f} Hz, {segments} segments: sense -> frame p50 {s2f.get('p50', float('nan')):6.0f} us "
-                     f"p99 {s2f.get('p99', float('nan')):6.0f} us; CPU: services {services:5.1f}% of a core "
-                     f"({', '.join(f'{k} {v:.1f}' for k, v in cpu.items() if not k.startswith('actuator-sim'))}), "
-                     f"simulated bus {sim_pct:.1f}%; {row['frames_per_s']:.0f} frames/s")
+            systems = _start_bridge_chains(1, segments, 1.0 / rate)
+        except RuntimeError as exc:
+            rows.append({"rate_hz": rate, "segments": segments, "error": str(exc)})
+            progress(f"  {rate:6.0f} Hz, {segments} segments: {exc}")
+            continue
+        try:
+            row = {"rate_hz": rate, **_measure_bridge_chains(systems, seconds)[0]}
         finally:
-            system.close()
+            systems[0].close()
+        rows.append(row)
+        cpu, s2f = row["cpu_pct"], row["sense_to_frame_us"]
+        progress(f"  {rate:6.0f} Hz, {segments} segments: sense -> frame p50 {s2f.get('p50', float('nan')):6.0f} us "
+                 f"p99 {s2f.get('p99', float('nan')):6.0f} us; CPU: services {row['services_cpu_pct']:5.1f}% of a core "
+                 f"({', '.join(f'{k} {v:.1f}' for k, v in cpu.items() if not k.startswith('actuator-sim'))}), "
+                 f"simulated bus {cpu['actuator-sim (in the bridge)']:.1f}%; {row['frames_per_s']:.0f} frames/s")
+    return rows
+
+
+def scaling(segment_counts=(1, 4, 8, 16), robots: int = 2, robot_segments: int = 4, seconds: float = 8.0,
+            progress=print) -> list[dict]:
+    """CPU and ``sense_to_frame`` of the bridge chain at 100 Hz per segment count, and for
+    ``robots`` robots of ``robot_segments`` segments each on one router (figures summed or worst
+    over the robots). Each row: robots, segments (per robot), services_cpu_pct (every process
+    but the simulated bus), sim_bus_cpu_pct, per_segment_cpu_pct, sense_to_frame_us (worst
+    robot's p50 and p99), node_silent; or an ``error``.
+    """
+    rows = []
+    for n_robots, segments in [(1, s) for s in segment_counts] + ([(robots, robot_segments)] if robots > 1 else []):
+        try:
+            systems = _start_bridge_chains(n_robots, segments, 0.01)
+        except RuntimeError as exc:
+            rows.append({"robots": n_robots, "segments": segments, "error": str(exc)})
+            progress(f"  {n_robots} x {segments:>2} segments: {exc}")
+            continue
+        try:
+            chains = _measure_bridge_chains(systems, seconds)
+        finally:
+            for system in reversed(systems):
+                system.close()
+        services = sum(c["services_cpu_pct"] for c in chains)
+        sim = sum(c["cpu_pct"]["actuator-sim (in the bridge)"] for c in chains)
+        s2f = {q: max(c["sense_to_frame_us"].get(q, float("nan")) for c in chains) for q in ("p50", "p99")}
+        row = {"robots": n_robots, "segments": segments, "services_cpu_pct": services, "sim_bus_cpu_pct": sim,
+               "per_segment_cpu_pct": services / (n_robots * segments), "sense_to_frame_us": s2f,
+               "node_silent": sum(c["node_silent"] for c in chains), "chains": chains}
+        rows.append(row)
+        progress(f"  {n_robots} x {segments:>2} segments: services {services:5.1f}% of a core "
+                 f"({row['per_segment_cpu_pct']:4.1f}% per segment), simulated bus {sim:5.1f}%, "
+                 f"sense -> frame p50 {s2f['p50']:6.0f} us p99 {s2f['p99']:6.0f} us, node_silent {row['node_silent']}")
     return rows
 
 
@@ -292,6 +360,12 @@ def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, r
             progress(f"    {'sense -> frame (bridge)':<48} p50 {first['sense_to_frame_us'].get('p50', float('nan')):8.0f} us"
                      f"  p99 {first['sense_to_frame_us'].get('p99', float('nan')):8.0f} us  {_multiple(first['sense_to_frame_us'], bare)}")
         if only == "bridge":
+            return results
+    if only in ("all", "scaling"):
+        progress("== scaling at 100 Hz, bridge chain: CPU and sense -> frame per segment count, and 2 robots x 4 "
+                 "segments on one router")
+        results["scaling"] = scaling(seconds=seconds, progress=progress)
+        if only == "scaling":
             return results
     progress("== receipt - stamp per hop in the running chain, 4 segments at 100 Hz, during a motion")
     progress("   (polled inputs, i.e. command at the plant and measured at the trajectory, wait for the next tick)")
