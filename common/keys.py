@@ -11,6 +11,7 @@ Layout (``<robot>`` a single key chunk, ``<segment>`` the index 0..S-1 from base
     clarke/<robot>/live/<service>/<segments>/<instance>  liveliness token of a service instance
     clarke/<robot>/stats/<service>/<instance>          periodic statistics of a service instance
     clarke/<robot>/planner/goto                        queryable: goal requests (clarke goto)
+    clarke/<robot>/trajectory/state                    queryable: the latest desired states (the planner)
     clarke/<robot>/actuator-sim/faults                 queryable: simulated bus faults (tests)
     clarke/<robot>/drive-sim/faults                    queryable: simulated CiA 402 drives' faults (tests)
     clarke/<robot>/bridge/reset-faults                 queryable: clear drive faults, re-enable (CANopen)
@@ -124,6 +125,12 @@ def stats_pattern(robot: str) -> str:
 def planner_request_key(robot: str) -> str:
     """``clarke/<robot>/planner/goto``: queryable of the planner taking goal requests (``clarke goto``)."""
     return f"{ROOT}/{_chunk('robot', robot)}/planner/goto"
+
+
+def trajectory_state_key(robot: str) -> str:
+    """``clarke/<robot>/trajectory/state``: queryable of the trajectory service answering its
+    segments' latest desired states (the planner asks when it plans)."""
+    return f"{ROOT}/{_chunk('robot', robot)}/trajectory/state"
 
 
 def compact_segments(segments) -> str:

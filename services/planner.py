@@ -5,7 +5,8 @@ Goals come from ``clarke goto`` (a query on ``clarke/<robot>/planner/goto``) or,
 ``theta_max`` (Table I), one new motion after each ``planner_dwell_s`` rest.
 
 Synchronization: for every segment of a request the planner computes the shortest duration
-its joint limits allow from its current desired state (the same computation as the trajectory
+its joint limits allow from its current desired state, asked of the trajectory service when it
+plans (its ``trajectory/state`` queryable) (the same computation as the trajectory
 service, :func:`common.replan.replan_duration`, without building the trajectory), takes the
 longest, and publishes every goal with one ``start_stamp`` (now + ``planner_lead_s``) and that
 ``duration``. A goal the replan finds ``INVALID`` (not finite, beyond ``phi_max``) rejects the
@@ -27,6 +28,7 @@ import msgpack
 import numpy as np
 
 from common import keys
+from common.clarke import workspace_excess
 from common.config import Settings
 from common.errors import ClarkeError
 from common.replan import ReplanInput, ReplanResult, replan_duration
@@ -36,30 +38,56 @@ from common.sampler import sample_clarke
 from .runtime import Service
 
 
+#: How long a plan waits for the trajectory service's state replies [s].
+STATE_QUERY_TIMEOUT_S = 0.5
+
+
 class Planner:
     """Turns goal requests into synchronized goal messages."""
 
     def __init__(self, svc: Service, robot: RobotConfig, settings: Settings, segments: list[int]):
         self.svc, self.robot, self.settings, self.segments = svc, robot, settings, segments
-        # Polled when a plan is made: the planner needs only the latest state.
-        self.desired = svc.subscribe_segments("desired", segments, poll=True, latest_only=True)
-        self.measured = svc.subscribe_segments("measured", segments, poll=True, latest_only=True,
-                                               joints=lambda s: robot.segments[s].n)
         self.out = {s: svc.publisher(keys.segment_key(robot.name, s, "goal"), "goal") for s in segments}
         self.lock = threading.Lock()
         self.busy_until_ns = 0
+        self._states: dict[int, tuple] = {}
+
+    def fetch_states(self) -> None:
+        """Ask the trajectory service(s) for the served segments' latest desired states.
+
+        On demand, once per plan: a stream of every ``desired`` and ``measured`` message cost
+        the planner about 9% of a core at 100 Hz x 4 segments, for a state it reads only when
+        it plans. Replies are checked like messages: a malformed one is counted
+        (``rejected.state_reply``) and not used.
+        """
+        states: dict[int, tuple] = {}
+        for reply in self.svc.session.get(keys.trajectory_state_key(self.robot.name),
+                                          timeout=STATE_QUERY_TIMEOUT_S):
+            if reply.ok is None:
+                continue
+            try:
+                msg = msgpack.unpackb(reply.ok.payload.to_bytes(), raw=False)
+                for k, m in msg["segments"].items():
+                    vecs = [np.array([float(m[f][0]), float(m[f][1])]) for f in ("position", "velocity", "acceleration")]
+                    if len(m["position"]) != 2 or not all(np.isfinite(v).all() for v in vecs):
+                        raise ValueError("not a finite 2-vector")
+                    states[int(k)] = (int(m["stamp"]), *vecs)
+            except Exception:  # anything malformed: counted, not used
+                self.svc.stats.count("rejected", "state_reply")
+        self._states = states
 
     def state(self, s: int):
-        """The segment's current state for a replan: the desired one if fresh, else the measured one."""
-        self.desired.poll()
-        self.measured.poll()
-        d = self.desired[s]
-        if d.latest is not None and d.age_s() <= self.settings.desired_timeout_s * 5:
-            m = d.latest
-            return np.array(m["position"]), np.array(m["velocity"]), np.array(m["acceleration"])
-        if self.measured[s].latest is not None:
-            return np.array(self.measured[s].latest["position"]), np.zeros(2), np.zeros(2)
-        raise ClarkeError(f"segment {s}: no desired or measured state known yet")
+        """The segment's current state for a replan: the trajectory service's latest desired
+        state (of the last :meth:`fetch_states`), if fresh."""
+        got = self._states.get(s)
+        if got is None:
+            raise ClarkeError(f"segment {s}: no desired state from the trajectory service (is it running and "
+                              f"has it a measurement yet?)")
+        stamp, p, v, a = got
+        age_s = (time.time_ns() - stamp) * 1e-9
+        if age_s > self.settings.desired_timeout_s * 5:
+            raise ClarkeError(f"segment {s}: the trajectory service's desired state is {age_s:.2f} s old")
+        return p, v, a
 
     def plan(self, goals: dict[int, np.ndarray]) -> dict:
         """Plan synchronized goals (one plan at a time); the reply for the requester."""
@@ -68,11 +96,15 @@ class Planner:
 
     def _plan(self, goals: dict[int, np.ndarray]) -> dict:
         fw = self.robot.framework
+        self.fetch_states()
         own = {}
         for s, g in goals.items():
             if s not in self.segments:
                 raise ClarkeError(f"segment {s} is not served by this planner (serves {self.segments})")
             seg = self.robot.segments[s]
+            phi = workspace_excess(g, seg.reference_distance_m, fw.phi_max_rad)
+            if phi is not None:     # a bad goal is refused as such, whatever the state
+                raise ClarkeError(f"segment {s}: goal bends {phi:.3f} rad, beyond phi_max = {fw.phi_max_rad:.3f} rad")
             p, v, a = self.state(s)
             inp = ReplanInput(p, v, a, np.zeros(2), g, seg.layout, fw.v_max_m_s, fw.a_max_m_s2,
                               min_duration_s=fw.t_user_s, mode=fw.trajectory_mode, phi_max_rad=fw.phi_max_rad,
@@ -138,9 +170,6 @@ def main(robot: RobotConfig, settings: Settings) -> int:
         svc.declare_alive()
         rng = np.random.default_rng(settings.planner_seed)
         while not svc.stop.wait(0.05):
-            with planner.lock:  # keep the latest state fresh (the rings hold the recent past)
-                planner.desired.poll()
-                planner.measured.poll()
             if settings.planner_source != "sampler":
                 continue
             if time.time_ns() < planner.busy_until_ns + int(settings.planner_dwell_s * 1e9):

@@ -47,7 +47,7 @@ def inputs() -> dict[str, list[tuple[str, str, int]]]:
         "controller": [("desired", k(0, "desired"), 5), ("measured", k(0, "measured"), 5)],
         "bridge": [("command", k(1, "command"), 5)],
         "trajectory": [("goal", k(2, "goal"), 5), ("measured", k(2, "measured"), 5)],
-        "planner": [("desired", k(3, "desired"), 5), ("measured", k(3, "measured"), 5)],
+        "planner": [],   # it subscribes to nothing: it asks the trajectory service (fuzzed as queries)
         "encoder": [("joints", keys.external_joints_key("demo", 4, "ext"), 4), ("measured", k(4, "measured"), 5)],
         "sim-plant": [("command", k(5, "command"), 5)],
     }
@@ -109,12 +109,12 @@ def test_1e5_fuzzed_payloads_crash_nothing_are_all_counted_and_never_reach_the_b
             time.sleep(0.01)  # let the services' queues drain now and then (drops are counted anyway)
     put_s = time.monotonic() - t0
 
-    queries = {"goto": 0, "faults": 0, "description": 0}
+    queries = {"goto": 0, "faults": 0, "description": 0, "state": 0}
     replies = dict.fromkeys(queries, 0)
-    for i in range(2200):
-        which = ("goto", "faults", "description")[i % 3] if i < 2000 else "description"
+    for i in range(2400):
+        which = ("goto", "faults", "description", "state")[i % 4] if i < 2200 else "description"
         key = {"goto": keys.planner_request_key("demo"), "faults": keys.actuator_faults_key("demo"),
-               "description": keys.description_key("demo")}[which]
+               "description": keys.description_key("demo"), "state": keys.trajectory_state_key("demo")}[which]
         r = rng.random()
         if r < 0.3:
             payload = rng.randbytes(rng.randint(0, 40))
@@ -142,6 +142,7 @@ def test_1e5_fuzzed_payloads_crash_nothing_are_all_counted_and_never_reach_the_b
     stats = {s: bus.stats("demo", s) for s in SEGMENT}
     planner, bridge = stats["planner"], stats["bridge"]
     assert planner["rejected"].get("request", 0) + planner["events"].get("requests_planned", 0) == queries["goto"]
+    assert stats["trajectory"]["events"].get("state_query", 0) >= queries["state"]   # the planner asks too
     assert bridge["rejected"].get("fault_request", 0) + bridge["events"].get("fault_request", 0) == queries["faults"]
     for service, proc in procs.items():
         assert proc.poll() is None, f"{service} exited with {proc.returncode}"
