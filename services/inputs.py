@@ -280,6 +280,7 @@ class Outbound:
     def __init__(self, service: "Service", key: str, kind: str):
         self.service, self.key, self.kind = service, key, kind
         self.seq = 0
+        self.last: bytes | None = None     # the last message published (its encoded payload)
         priority, congestion, express = PUBLISH_QOS.get(kind, PUBLISH_QOS["default"])
         self.publisher = service.session.declare_publisher(key, priority=priority, congestion_control=congestion,
                                                            express=express)
@@ -287,7 +288,8 @@ class Outbound:
     def put(self, stamp_ns: int | None = None, **fields) -> int:
         """Encode and publish one message; returns its stamp [ns]."""
         stamp = time.time_ns() if stamp_ns is None else stamp_ns
-        self.publisher.put(schema.encode(self.kind, self.seq, stamp, **fields))
+        self.last = schema.encode(self.kind, self.seq, stamp, **fields)
+        self.publisher.put(self.last)
         self.seq += 1
         self.service.stats.count("published", self.kind)
         return stamp

@@ -27,7 +27,7 @@ import time
 import msgpack
 import numpy as np
 
-from common import keys
+from common import keys, schema
 from common.clarke import workspace_excess
 from common.config import Settings
 from common.errors import ClarkeError
@@ -57,8 +57,9 @@ class Planner:
 
         On demand, once per plan: a stream of every ``desired`` and ``measured`` message cost
         the planner about 9% of a core at 100 Hz x 4 segments, for a state it reads only when
-        it plans. Replies are checked like messages: a malformed one is counted
-        (``rejected.state_reply``) and not used.
+        it plans. Each segment's state is a ``desired`` message, validated by
+        :func:`common.schema.decode`; a malformed reply is counted (``rejected.state_reply``)
+        and not used.
         """
         states: dict[int, tuple] = {}
         for reply in self.svc.session.get(keys.trajectory_state_key(self.robot.name),
@@ -66,12 +67,9 @@ class Planner:
             if reply.ok is None:
                 continue
             try:
-                msg = msgpack.unpackb(reply.ok.payload.to_bytes(), raw=False)
-                for k, m in msg["segments"].items():
-                    vecs = [np.array([float(m[f][0]), float(m[f][1])]) for f in ("position", "velocity", "acceleration")]
-                    if len(m["position"]) != 2 or not all(np.isfinite(v).all() for v in vecs):
-                        raise ValueError("not a finite 2-vector")
-                    states[int(k)] = (int(m["stamp"]), *vecs)
+                for k, payload in msgpack.unpackb(reply.ok.payload.to_bytes(), raw=False)["segments"].items():
+                    m = schema.decode("desired", payload)          # the rules of a desired message
+                    states[int(k)] = (m["stamp"], *(np.array(m[f]) for f in ("position", "velocity", "acceleration")))
             except Exception:  # anything malformed: counted, not used
                 self.svc.stats.count("rejected", "state_reply")
         self._states = states

@@ -59,33 +59,30 @@ def _goal_checker(motions: dict[int, SegmentMotion], settings: Settings):
     return check_goal
 
 
-def _publish_tick(svc: Service, tick: Tick, out: dict, stamp: int, latest: dict) -> None:
-    """Count the tick's events, write its log lines and publish its desired states (kept in
-    ``latest`` for the state queryable)."""
+def _publish_tick(svc: Service, tick: Tick, out: dict, stamp: int) -> None:
+    """Count the tick's events, write its log lines and publish its desired states."""
     for event in tick.events:
         svc.stats.count("events", event)
     for level, text in tick.log:
         getattr(svc.log, level)("%s", text)
     for s, (position, velocity, acceleration) in tick.desired.items():
         out[s].put(stamp, position=position, velocity=velocity, acceleration=acceleration)
-        latest[s] = (stamp, position, velocity, acceleration)
 
 
-def _state_server(svc: Service, robot: RobotConfig, latest: dict):
-    """The ``trajectory/state`` queryable: every served segment's latest desired state.
+def _state_server(svc: Service, robot: RobotConfig, out: dict):
+    """The ``trajectory/state`` queryable: every served segment's latest desired message.
 
-    Reply (msgpack map): ``{"v": 1, "segments": {"<segment>": {"stamp": ns, "position": [re, im],
-    "velocity": [..], "acceleration": [..]}}}``, the segments with no desired state yet left out.
-    The request's payload is not read. The planner asks when it plans, instead of receiving
-    every ``desired`` and ``measured`` message (600 a second for four segments at 100 Hz).
+    Reply (msgpack map): ``{"v": 1, "segments": {"<segment>": <desired payload>}}``, each value
+    the bytes last published on that segment's ``desired`` key (the segments with none yet
+    left out). The request's payload is not read. The planner asks when it plans, instead of
+    receiving every ``desired`` and ``measured`` message (600 a second for four segments at
+    100 Hz).
     """
     key = keys.trajectory_state_key(robot.name)
 
     def on_query(query) -> None:
         try:
-            states = {str(s): {"stamp": int(stamp), "position": [float(x) for x in p],
-                               "velocity": [float(x) for x in v], "acceleration": [float(x) for x in a]}
-                      for s, (stamp, p, v, a) in list(latest.items())}
+            states = {str(s): o.last for s, o in out.items() if o.last is not None}
             svc.stats.count("events", "state_query")
             query.reply(key, msgpack.packb({"v": 1, "segments": states}, use_bin_type=True))
         except Exception:  # never let a query kill the callback thread
@@ -120,8 +117,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
                                              on_message=lambda s, msg, now: goals.seed(s, msg["position"]),
                                              joints=lambda s: robot.segments[s].n)
         out = {s: svc.publisher(keys.segment_key(robot.name, s, "desired"), "desired") for s in segments}
-        latest: dict = {}
-        svc.queryable(*_state_server(svc, robot, latest))
+        svc.queryable(*_state_server(svc, robot, out))
         svc.declare_alive()
         svc.make_realtime()
         for _, stamp in schedule:
@@ -129,7 +125,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
             measured_in.poll()
             while arrived:
                 goals.submit(*arrived.pop(0))              # the newest goal wins
-            _publish_tick(svc, goals.tick(stamp), out, stamp, latest)
+            _publish_tick(svc, goals.tick(stamp), out, stamp)
             _update_detail(svc, schedule, goals)
         svc.log.info("trajectory: stopped after %d cycles (%d late)", schedule.cycles, schedule.late)
     return 0
