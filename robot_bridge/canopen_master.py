@@ -24,7 +24,8 @@ Start-up (:meth:`CanopenMaster.start`; docs/canopen.md shows it as a timeline of
 
 Cyclic (:meth:`CanopenMaster.cycle`, once per sample): an RPDO1 to every drive in Operation
 enabled with the latest target, then SYNC (COB-ID 0x080). The drives act on the SYNC and answer
-with TPDO1; each answer gives the joint's position to ``on_position``.
+with TPDO1; each answer gives the joint's position to ``on_position``. A drive whose answer to
+the previous SYNC has not been read yet gets no RPDO1 in that cycle (its statusword may be stale).
 
 Supervision: a drive whose statusword shows Fault (bit 3) or a following error (bit 13), a
 heartbeat timeout, or a boot-up message during the run (a reboot) faults the robot: every
@@ -115,6 +116,8 @@ class Drive:
         self.nmt: int | None = None              # NMT state of its latest heartbeat
         self.actual_counts: int | None = None
         self.target_counts: int | None = None
+        self.status_rx_s = 0.0                   # bus time of its latest TPDO1 (0: none yet)
+        self.held = False                        # its latest cycle held back for a stale statusword
         self.enabled = False                # brought to operation enabled by the master, not stopped since
         self.needs_config = False           # rebooted: configure again before enabling
         self.rpdo_cob_id = cia402.RPDO1_BASE + joint.node_id
@@ -171,6 +174,8 @@ class CanopenMaster:
         self.cycle_lock = threading.Lock()  # one RPDO pass at a time (cycle, quick_stop_all)
         self._boot_seen: set[int] = set()
         self.sync_sent = 0
+        self.last_sync_s = 0.0              # wall time just before the latest SYNC (0: none yet)
+        self.held_stale = 0                 # RPDOs held back: the statusword after the last SYNC not read yet
 
     # ------------------------------------------------------------ plumbing
     def _count(self, group: str, name: str) -> None:
@@ -213,6 +218,7 @@ class CanopenMaster:
         state = cia402.state_of(statusword)
         drive.actual_counts = counts
         drive.state = state
+        drive.status_rx_s = timestamp or time.time()    # after the state: cycle() reads it first
         if self.started and drive.enabled:
             if statusword & cia402.SW_FOLLOWING_ERROR:
                 self._fault(drive, "following_error")
@@ -271,19 +277,43 @@ class CanopenMaster:
 
     def cycle(self) -> None:
         """RPDO1 to every drive the master enabled and whose statusword shows Operation enabled;
-        while the robot is faulted, each of them gets Quick stop once (and nothing after), then SYNC."""
+        while the robot is faulted, each of them gets Quick stop once (and nothing after), then SYNC.
+
+        A target goes only to a drive whose answer to the previous SYNC has been read: its TPDO1
+        was received after that SYNC went out (bus times). Otherwise the statusword the master
+        holds may be one cycle old while the drive's newer one (Fault, say) waits in the receive
+        path of a busy machine; that drive gets nothing this cycle (it keeps its last target) and
+        ``held_stale`` counts it. On a bus where the receive thread keeps up, the TPDO1 arrives
+        within a frame time of the SYNC and nothing is held. A quick stop is never held."""
         with self.cycle_lock:
             faulted = bool(self.faults)
+            since = self.last_sync_s
             for drive in self.drives.values():
                 if self.resetting:
                     break
+                if not faulted and since > 0.0 and drive.status_rx_s <= since:
+                    self._hold(drive)
+                    continue
+                drive.held = False
                 if not self._send_rpdo(drive, stop=faulted):
                     return
         try:
+            self.last_sync_s = time.time()
             self.network.sync.transmit()
             self.sync_sent += 1
         except BusError:
             pass
+
+    def _hold(self, drive: Drive) -> None:
+        """No RPDO for ``drive`` this cycle: its statusword is older than the last SYNC."""
+        if not drive.enabled or drive.state is not cia402.State.OPERATION_ENABLED or drive.target_counts is None:
+            return
+        self.held_stale += 1
+        self._count("events", "rpdo_held_stale_status")
+        if not drive.held and self.held_stale in (1, 10, 100, 1000, 10000):
+            log.warning("drive %s: no statusword read since the last SYNC: its target held back this cycle "
+                        "(%d so far: the receive path lags)", drive.name, self.held_stale)
+        drive.held = True
 
     def _send_rpdo(self, drive: Drive, stop: bool) -> bool:
         """RPDO1 to ``drive`` if the master enabled it and it reports operation enabled; with
@@ -454,10 +484,11 @@ class CanopenMaster:
             return [f"fault:{name}" for name in sorted(self.faults)]
 
     def detail(self) -> dict:
-        """Per-drive state, faults with reasons, the latest EMCY frames, SYNC count."""
+        """Per-drive state, faults with reasons, the latest EMCY frames, SYNC count, RPDOs held back."""
         with self.lock:
             return {"drives": {d.joint.name: d.state.value if d.state else None for d in self.drives.values()},
-                    "faults": dict(self.faults), "emcy": list(self.emcy), "sync_sent": self.sync_sent}
+                    "faults": dict(self.faults), "emcy": list(self.emcy), "sync_sent": self.sync_sent,
+                    "rpdo_held_stale_status": self.held_stale}
 
 
 def _interpolation_period(sample_time_s: float) -> tuple[int, int]:

@@ -38,11 +38,15 @@ class Rig:
                                     on_fault=lambda key, reason: self.faults.append((key, reason)),
                                     on_heartbeat=lambda key, t: self.heard.append((key, t)))
         self.stop = threading.Event()
+        self.paused = threading.Event()     # set: the receive thread reads nothing (a busy machine)
         self.rx = threading.Thread(target=self._receive, daemon=True)
         self.rx.start()
 
     def _receive(self):
         while not self.stop.is_set():
+            if self.paused.is_set():
+                time.sleep(0.005)
+                continue
             got = self.bus.recv(0.05)
             if got is not None:
                 self.master.notify(*got)
@@ -120,6 +124,34 @@ def test_a_fault_quick_stops_every_drive_once_and_nothing_follows(rig):
             assert words.count(cia402.CW_QUICK_STOP) == 1, (j, words)
             assert words[words.index(cia402.CW_QUICK_STOP) + 1:] == [], (j, words)
     assert {d.state for d in rig.master.drives.values()} <= {cia402.State.QUICK_STOP_ACTIVE, cia402.State.FAULT}
+
+
+def test_a_drive_whose_answer_to_the_last_sync_is_unread_gets_no_target(rig):
+    """The receive path lags (the thread is held): after the first SYNC of the lag no RPDO goes out,
+    since the unread TPDO1s may say Fault; once they are read, targets flow again. Without the
+    rule, every cycle of the lag sends all five drives their targets."""
+    rig.master.start(TIMEOUT_S, TIMEOUT_S)
+    rig.cycles(seconds=0.1)
+    node = _node(rig, 0, 1)
+    rig.paused.set()
+    time.sleep(0.06)            # the receive thread's last recv(0.05) has returned
+    rig.frames()
+    held = rig.master.held_stale
+    rig.master.cycle()          # its statuswords are those of the SYNC before: fresh, sent
+    time.sleep(0.02)
+    rig.sim.set_faults(drive_fault=[[0, 1]])
+    for _ in range(3):
+        rig.master.cycle()      # the answers to these SYNCs are not read: held back
+        time.sleep(0.02)
+    frames = rig.frames()
+    assert len(_rpdos(frames, node)) == 1 and sum(len(_rpdos(frames, _node(rig, 0, j))) for j in range(5)) == 5
+    assert rig.master.held_stale - held == 3 * 5
+    assert rig.master.detail()["rpdo_held_stale_status"] == rig.master.held_stale
+    rig.paused.clear()          # the backlog is read: the fault, and quick stop of the others
+    assert rig.cycles(lambda: rig.master.status() == ["fault:S0J1"])
+    frames = rig.frames()
+    assert _rpdos(frames, node) == []
+    assert all([w for w, _ in _rpdos(frames, _node(rig, 0, j))] == [cia402.CW_QUICK_STOP] for j in (0, 2, 3, 4))
 
 
 def test_reset_faults_enables_every_drive_and_targets_flow_again(rig):
