@@ -26,6 +26,8 @@ import zenoh
 
 from common import keys
 
+from .bench_floor import account, delivery_cost, start_router, stop, zenoh_counts
+
 ROBOT = "bench"
 
 
@@ -150,11 +152,7 @@ def hop_latency(count: int = 3000, rate_hz: float = 1000.0, payload_size: int = 
     one-way latency is the difference (one host, one clock), the round trip is measured here.
     A 90-byte payload is the size of a ``desired`` message.
     """
-    router = subprocess.Popen([sys.executable, "-m", "cli.main", "run", "router"],
-                              env=dict(os.environ, CLARKE_ZENOH_CONNECT=(ep := f"tcp/127.0.0.1:{_free_port()}"),
-                                       CLARKE_LOG_LEVEL="WARNING"),
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    time.sleep(0.3)
+    router, ep = start_router()
     echo = subprocess.Popen([sys.executable, "-c", _ECHO, ep], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     one_way, rtt = [], []
     try:
@@ -186,8 +184,7 @@ def hop_latency(count: int = 3000, rate_hz: float = 1000.0, payload_size: int = 
     finally:
         echo.stdin.close()
         echo.wait(timeout=5)
-        router.send_signal(signal.SIGTERM)
-        router.wait(timeout=5)
+        stop(router)
     import numpy as np
 
     ow, rt = np.array(one_way[100:]), np.array(rtt[100:])  # skip the warm-up
@@ -222,12 +219,15 @@ def _measure_bridge_chains(systems: list[_System], seconds: float) -> list[dict]
     cpu0 = [{name: _cpu_s(pid) for name, pid in system.pids.items()} for system in systems]
     sim0 = [system.stats["bridge"]["detail"].get("actuator_sim_cpu_s", 0.0) for system in systems]
     frames0 = [system.stats["bridge"]["detail"].get("frames_sent", 0) for system in systems]
+    traffic0 = [{name: zenoh_counts(st) for name, st in system.stats.items()} for system in systems]
     t0 = time.monotonic()
     time.sleep(seconds)
     wall = time.monotonic() - t0
     rows = []
-    for system, c0, s0, f0 in zip(systems, cpu0, sim0, frames0):
+    for system, c0, s0, f0, z0 in zip(systems, cpu0, sim0, frames0, traffic0):
         cpu = {name: 100.0 * (_cpu_s(pid) - c0[name]) / wall for name, pid in system.pids.items()}
+        traffic = {name: tuple((b - a) / wall for a, b in zip(z0[name], zenoh_counts(system.stats[name])))
+                   for name in z0 if name in system.stats}
         st = system.stats["bridge"]
         sim_pct = 100.0 * (st["detail"].get("actuator_sim_cpu_s", 0.0) - s0) / wall
         cpu["bridge"] -= sim_pct
@@ -239,6 +239,7 @@ def _measure_bridge_chains(systems: list[_System], seconds: float) -> list[dict]
                      "hops_us": dict(_bridge_hops(system.stats)),
                      "cpu_pct": cpu,
                      "services_cpu_pct": sum(v for k, v in cpu.items() if not k.startswith("actuator-sim")),
+                     "zenoh_per_s": {name: {"delivered": d, "put": p} for name, (d, p) in traffic.items()},
                      "frames_per_s": (st["detail"].get("frames_sent", 0) - f0) / wall,
                      "node_silent": st["events"].get("node_silent", 0)})
     return rows
@@ -321,6 +322,29 @@ def scaling(segment_counts=(1, 4, 8, 16), robots: int = 2, robot_segments: int =
     return rows
 
 
+def zenoh_floor(seconds: float = 5.0) -> dict:
+    """:func:`offline.bench_floor.delivery_cost` at the chain's 100 Hz on 8 keys, via a router of its own."""
+    router, endpoint = start_router()
+    try:
+        return delivery_cost(endpoint, rate_hz=100.0, keys=8, seconds=seconds)
+    finally:
+        stop(router)
+
+
+def cpu_accounting(row: dict, cost: dict) -> dict:
+    """Per process of a bridge-chain row: measured CPU, the Zenoh floor of its traffic, the rest;
+    plus ``services`` (their sum; the simulated bus is not in it)."""
+    out = {}
+    for name, pct in row["cpu_pct"].items():
+        if name.startswith("actuator-sim"):
+            continue
+        z = row["zenoh_per_s"].get(name, {"delivered": 0.0, "put": 0.0})
+        out[name] = account(pct, z["delivered"], z["put"], cost)
+    out["services"] = {k: sum(a[k] for a in list(out.values())) for k in
+                       ("cpu_pct", "delivered_per_s", "put_per_s", "zenoh_floor_pct", "rest_pct")}
+    return out
+
+
 def _multiple(lat: dict, bare_p50: float) -> str:
     p50 = lat.get("p50", float("nan"))
     return f"{p50 / bare_p50:6.1f} x bare" if bare_p50 > 0 else ""
@@ -344,6 +368,11 @@ def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, r
     progress(f"== publish -> receive between two processes on loopback, 1 kHz, 90-byte payload, n={hop['count']}")
     progress(f"  one way      p50 {hop['one_way_us']['p50']:8.0f} us   p99 {hop['one_way_us']['p99']:8.0f} us")
     progress(f"  round trip   p50 {hop['round_trip_us']['p50']:8.0f} us   p99 {hop['round_trip_us']['p99']:8.0f} us")
+    cost = zenoh_floor()
+    results["zenoh_floor"] = cost
+    progress(f"== the Zenoh floor: {cost['keys']} keys x {cost['rate_hz']:g} Hz between two processes, empty callback")
+    progress(f"  CPU per delivered message {cost['deliver_us']:6.1f} us, per put {cost['put_us']:6.1f} us "
+             f"({cost['messages_per_s']:.0f} messages/s)")
     if only in ("all", "bridge"):
         progress("== the chain with the robot bridge (simulated bus in-process) as the plant, during a motion")
         rows = bridge_bench(seconds=seconds, progress=progress)
@@ -359,6 +388,11 @@ def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, r
                          f"  {_multiple(lat, bare)}")
             progress(f"    {'sense -> frame (bridge)':<48} p50 {first['sense_to_frame_us'].get('p50', float('nan')):8.0f} us"
                      f"  p99 {first['sense_to_frame_us'].get('p99', float('nan')):8.0f} us  {_multiple(first['sense_to_frame_us'], bare)}")
+            results["cpu_accounting"] = cpu_accounting(first, cost)
+            progress("  CPU at 100 Hz x 4 segments, % of one core: measured = Zenoh floor of its traffic + the rest")
+            for name, a in results["cpu_accounting"].items():
+                progress(f"    {name:<12} {a['cpu_pct']:5.1f} = {a['zenoh_floor_pct']:4.1f} + {a['rest_pct']:5.1f}"
+                         f"   ({a['delivered_per_s']:4.0f} delivered/s, {a['put_per_s']:4.0f} put/s)")
         if only == "bridge":
             return results
     if only in ("all", "scaling"):

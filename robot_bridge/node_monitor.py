@@ -3,7 +3,8 @@
 Rules (documented in docs/bridge.md; the bridge calls :meth:`NodeMonitor.tick` every sample):
 
 - a node without heartbeat for ``1.5 * heartbeat_period_s`` is *silent*: counted
-  ``node_silent``, logged ``node S<s>J<j> silent: no heartbeat for <ms> ms``; its segment
+  ``node_silent``, logged ``node S<s>J<j> silent: no heartbeat for <ms> ms (judged <ms> ms
+  after the check before)`` (a check later than a sample says the bridge stood still); its segment
   publishes no ``measured`` until it is back (``node S<s>J<j> back``);
 - the monitor starts at its first tick (:meth:`NodeMonitor.start`: when the bridge's bus is up
   and the bridge begins to judge). A node never heard from gets a start-up grace from then of
@@ -64,6 +65,7 @@ class NodeMonitor:
         self.started_s: float | None = None
         self.tick_period_s = tick_period_s
         self.last_tick_s: float | None = None
+        self.tick_gap_s = 0.0       # from the check before to the latest (0: the first check)
         self.bus_down = False
         self.stats, self.log = stats, log
 
@@ -88,6 +90,7 @@ class NodeMonitor:
         """Move every last heartbeat and the grace on by the time since the last tick (``ticked_s``)
         beyond :data:`STALL_TICKS` tick periods (with ``tick_period_s``)."""
         last, self.last_tick_s = self.last_tick_s, ticked_s
+        self.tick_gap_s = 0.0 if last is None else ticked_s - last
         if self.tick_period_s is None or last is None:
             return
         unwatched = ticked_s - last - STALL_TICKS * self.tick_period_s
@@ -114,7 +117,8 @@ class NodeMonitor:
             if silent and node not in self.silent and (seen is not None or now_s - self.started_s > self.startup_grace_s):
                 self.silent.add(node)
                 self.stats.count("events", "node_silent")
-                self.log.error("node S%dJ%d silent: no heartbeat for %.0f ms", node[0], node[1], limit * 1e3)
+                self.log.error("node S%dJ%d silent: no heartbeat for %.0f ms (judged %.0f ms after the check "
+                               "before)", node[0], node[1], limit * 1e3, self.tick_gap_s * 1e3)
             elif not silent and node in self.silent:
                 self.silent.discard(node)
                 self.log.warning("node S%dJ%d back", *node)

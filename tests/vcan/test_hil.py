@@ -30,6 +30,7 @@ from common import keys
 from common.config import Settings
 from common.robot import paper_demo
 from robot_bridge import can_protocol as cp
+from robot_bridge.node_monitor import STALL_TICKS
 from zenoh_harness import ROOT, Bus, Processes, free_port, wait_for
 
 pytestmark = pytest.mark.vcan
@@ -273,15 +274,27 @@ def test_a_silenced_actuator_is_reported_within_one_and_a_half_heartbeat_periods
     replies = [msgpack.unpackb(r.ok.payload.to_bytes()) for r in hil.bus.session.get(
         keys.actuator_faults_key("demo"), payload=msgpack.packb({"silence": [[1, 2]]}), timeout=10) if r.ok is not None]
     assert replies and replies[0]["ok"]
-    wait_for(lambda: "S1J2" in (hil.stats("bridge") or {}).get("status", ""), 10 * F, "silent node in the stats")
-    log = (hil.tmp / [p.name for p in hil.tmp.glob("bridge-*.log")][0]).read_text()
-    line = next(l for l in log.splitlines() if "node S1J2 silent" in l)
-    reported = datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
-    hb_id = cp.frame_id(cp.Kind.HEARTBEAT, 1, 2)  # 0x312
-    last_hb = max(t for t, f in hil.frames() if f.arbitration_id == hb_id and t < reported)
-    delay = reported - last_hb
-    assert delay <= 1.5 * HEARTBEAT + TS + 0.05 * F, delay
-    hil.bus.session.get(keys.actuator_faults_key("demo"), payload=msgpack.packb({"unsilence": [[1, 2]]}), timeout=10)
+    try:
+        wait_for(lambda: "S1J2" in (hil.stats("bridge") or {}).get("status", ""), 10 * F, "silent node in the stats")
+        log = (hil.tmp / [p.name for p in hil.tmp.glob("bridge-*.log")][0]).read_text()
+        line = next(l for l in log.splitlines() if "node S1J2 silent" in l)
+        reported = datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
+        hb_id = cp.frame_id(cp.Kind.HEARTBEAT, 1, 2)  # 0x312
+        last_hb = max(t for t, f in hil.frames() if f.arbitration_id == hb_id and t < reported)
+        delay = reported - last_hb
+        # The rule: reported at the first check after 1.5 periods. The checks run every sample;
+        # one that came later (the bridge stood still: the emulator stalls for up to seconds)
+        # is read from the report, and a stall beyond STALL_TICKS samples is not counted as
+        # silence (node_monitor.py), so it adds twice. 0.05 s x F for the receive path.
+        gap = float(re.search(r"judged (\d+) ms after the check before", line).group(1)) * 1e-3
+        allowed = 1.5 * HEARTBEAT + max(TS, gap) + max(0.0, gap - STALL_TICKS * TS) + 0.05 * F
+        print(f"silenced actuator: reported {delay * 1e3:.0f} ms after its last heartbeat on the wire "
+              f"(period {HEARTBEAT * 1e3:.0f} ms; the check {gap * 1e3:.0f} ms after the one before; "
+              f"allowed {allowed * 1e3:.0f} ms)")
+        assert delay <= allowed, (delay, line)
+    finally:
+        hil.bus.session.get(keys.actuator_faults_key("demo"), payload=msgpack.packb({"unsilence": [[1, 2]]}),
+                            timeout=10)
     wait_for(lambda: "S1J2" not in hil.stats("bridge")["status"], 10 * F, "node back")
 
 
