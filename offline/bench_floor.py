@@ -18,6 +18,8 @@ import subprocess
 import sys
 import time
 
+from .deploy import free_port
+
 _PEER = """
 import json, sys, time, zenoh
 role, ep, n_keys, rate, seconds = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5])
@@ -106,12 +108,7 @@ def account(cpu_pct: float, delivered_per_s: float, put_per_s: float, cost: dict
 
 def start_router(env: dict | None = None) -> tuple[subprocess.Popen, str]:
     """The project's router on a free loopback port: (process, endpoint)."""
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     proc = subprocess.Popen([sys.executable, "-m", "cli.main", "run", "router"],
                             env=dict(env or os.environ, CLARKE_ZENOH_CONNECT=endpoint, CLARKE_LOG_LEVEL="WARNING"),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

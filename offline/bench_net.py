@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -27,14 +26,9 @@ import zenoh
 from common import keys
 
 from .bench_floor import account, delivery_cost, start_router, stop, zenoh_counts
+from .deploy import free_port
 
 ROBOT = "bench"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _cpu_s(pid: int) -> float:
@@ -49,7 +43,7 @@ class _System:
 
     def __init__(self, segments: int, sample_time_s: float, plant: str = "sim-plant", robot: str = ROBOT,
                  endpoint: str | None = None):
-        self.endpoint = endpoint or f"tcp/127.0.0.1:{_free_port()}"
+        self.endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
         self.robot, self.segments = robot, segments
         env = dict(os.environ, CLARKE_ZENOH_CONNECT=self.endpoint, CLARKE_ROBOT=robot,
                    CLARKE_SAMPLE_TIME_S=str(sample_time_s), CLARKE_STATS_PERIOD_S="0.5",
@@ -340,7 +334,7 @@ def cpu_accounting(row: dict, cost: dict) -> dict:
             continue
         z = row["zenoh_per_s"].get(name, {"delivered": 0.0, "put": 0.0})
         out[name] = account(pct, z["delivered"], z["put"], cost)
-    out["services"] = {k: sum(a[k] for a in list(out.values())) for k in
+    out["services"] = {k: sum(a[k] for a in out.values()) for k in
                        ("cpu_pct", "delivered_per_s", "put_per_s", "zenoh_floor_pct", "rest_pct")}
     return out
 

@@ -117,10 +117,14 @@ class Drive:
         self.actual_counts: int | None = None
         self.target_counts: int | None = None
         self.status_rx_s = 0.0                   # bus time of its latest TPDO1 (0: none yet)
-        self.held = False                        # its latest cycle held back for a stale statusword
         self.enabled = False                # brought to operation enabled by the master, not stopped since
         self.needs_config = False           # rebooted: configure again before enabling
         self.rpdo_cob_id = cia402.RPDO1_BASE + joint.node_id
+
+    @property
+    def commandable(self) -> bool:
+        """Enabled by the master, reporting Operation enabled, and with a target: it may get an RPDO1."""
+        return self.enabled and self.state is cia402.State.OPERATION_ENABLED and self.target_counts is not None
 
     @property
     def key(self) -> tuple[int, int]:
@@ -294,7 +298,6 @@ class CanopenMaster:
                 if not faulted and since > 0.0 and drive.status_rx_s <= since:
                     self._hold(drive)
                     continue
-                drive.held = False
                 if not self._send_rpdo(drive, stop=faulted):
                     return
         try:
@@ -306,20 +309,19 @@ class CanopenMaster:
 
     def _hold(self, drive: Drive) -> None:
         """No RPDO for ``drive`` this cycle: its statusword is older than the last SYNC."""
-        if not drive.enabled or drive.state is not cia402.State.OPERATION_ENABLED or drive.target_counts is None:
+        if not drive.commandable:
             return
         self.held_stale += 1
         self._count("events", "rpdo_held_stale_status")
-        if not drive.held and self.held_stale in (1, 10, 100, 1000, 10000):
+        if self.held_stale in (1, 10, 100, 1000, 10000):
             log.warning("drive %s: no statusword read since the last SYNC: its target held back this cycle "
                         "(%d so far: the receive path lags)", drive.name, self.held_stale)
-        drive.held = True
 
     def _send_rpdo(self, drive: Drive, stop: bool) -> bool:
         """RPDO1 to ``drive`` if the master enabled it and it reports operation enabled; with
         ``stop``, Quick stop at its actual position, after which it is no longer enabled (under
         ``cycle_lock``). False when the bus refused the frame."""
-        if not drive.enabled or drive.state is not cia402.State.OPERATION_ENABLED or drive.target_counts is None:
+        if not drive.commandable:
             return True
         if stop:
             drive.enabled = False

@@ -31,7 +31,7 @@ def test_never_heard_nodes_get_the_startup_grace_from_the_first_tick(mon, caplog
         mon.tick(100.0 + STARTUP_GRACE_S + 0.01)
     assert mon.silent == {(0, 0), (0, 1), (1, 0)}
     assert mon.stats.counts["events", "node_silent"] == 3
-    assert f"node S0J0 silent: no heartbeat for 150 ms (judged 10 ms after the check before)" in caplog.text
+    assert "node S0J0 silent: no heartbeat for 150 ms (judged 10 ms after the check before)" in caplog.text
     assert mon.status() == ["silent:S0J0_S0J1_S1J0"]
     assert mon.silent_names() == ["S0J0", "S0J1", "S1J0"]
 
