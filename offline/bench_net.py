@@ -26,6 +26,8 @@ import zenoh
 from common import keys
 
 from .bench_floor import account, delivery_cost, start_router, stop, zenoh_counts
+from .bench_lean_chain import describe as describe_lean
+from .bench_lean_chain import lean_chain
 from .deploy import free_port
 
 ROBOT = "bench"
@@ -316,6 +318,10 @@ def scaling(segment_counts=(1, 4, 8, 16), robots: int = 2, robot_segments: int =
     return rows
 
 
+#: The lean chain's runs in bench-net: (segments, sample time [s]).
+LEAN_RUNS = ((4, 0.01), (4, 0.001), (8, 0.001))
+
+
 def zenoh_floor(seconds: float = 5.0) -> dict:
     """:func:`offline.bench_floor.delivery_cost` at the chain's 100 Hz on 8 keys, via a router of its own."""
     router, endpoint = start_router()
@@ -367,6 +373,12 @@ def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, r
     progress(f"== the Zenoh floor: {cost['keys']} keys x {cost['rate_hz']:g} Hz between two processes, empty callback")
     progress(f"  CPU per delivered message {cost['deliver_us']:6.1f} us, per put {cost['put_us']:6.1f} us "
              f"({cost['messages_per_s']:.0f} messages/s)")
+    progress("== the lean chain: the chain's traffic with the least Python per message (offline/bench_lean_chain.py)")
+    results["lean_chain"] = []
+    for segments, ts in LEAN_RUNS:
+        row = lean_chain(segments, ts, seconds=min(seconds, 6.0))
+        results["lean_chain"].append(row)
+        progress("  " + describe_lean(row))
     if only in ("all", "bridge"):
         progress("== the chain with the robot bridge (simulated bus in-process) as the plant, during a motion")
         rows = bridge_bench(seconds=seconds, progress=progress)
@@ -387,6 +399,12 @@ def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, r
             for name, a in results["cpu_accounting"].items():
                 progress(f"    {name:<12} {a['cpu_pct']:5.1f} = {a['zenoh_floor_pct']:4.1f} + {a['rest_pct']:5.1f}"
                          f"   ({a['delivered_per_s']:4.0f} delivered/s, {a['put_per_s']:4.0f} put/s)")
+            lean = results["lean_chain"][0]
+            services = results["cpu_accounting"]["services"]["cpu_pct"]
+            progress(f"    the services take {services / lean['services_cpu_pct']:.1f} x the lean chain's "
+                     f"{lean['services_cpu_pct']:.1f}%; sense -> frame p50 "
+                     f"{first['sense_to_frame_us'].get('p50', float('nan')) / lean['sense_to_frame_us']['p50']:.1f} x its "
+                     f"{lean['sense_to_frame_us']['p50']:.0f} us")
         if only == "bridge":
             return results
     if only in ("all", "scaling"):
