@@ -137,10 +137,12 @@ class ClarkeController:
         self._has_d = bool(np.any(self.k_d))
         self.segments = int(segments)
         self._last_error = None
+        self._last_error_one: tuple[float, float] | None = None
 
     def reset(self) -> None:
         """Forget the previous error (the derivative term restarts from zero)."""
         self._last_error = None
+        self._last_error_one = None
 
     def step(self, desired_position, desired_velocity, desired_acceleration, measured_position) -> np.ndarray:
         """One control step; every argument is ``(S, 2)`` [m, m/s, m/s^2, m]; returns the command ``(S, 2)`` [m].
@@ -171,6 +173,42 @@ class ClarkeController:
                 finite_array(name, value)
             raise ValidationError("controller output overflowed")
         return u
+
+    def step_one(self, desired_position, desired_velocity, desired_acceleration,
+                 measured_position) -> tuple[float, float]:
+        """:meth:`step` for one segment in plain floats: each argument ``(re, im)``; returns ``(re, im)`` [m].
+
+        The same law, term for term, for the scalar gains of Table I; numpy's per-call cost on
+        2-vectors was most of a step in the controller service (issue 12). Other gains, and a
+        non-finite result (to raise :meth:`step`'s error), go through :meth:`step`. An instance
+        steps with one of the two methods; they keep their derivative memory apart.
+        """
+        if not self._scalar_gains:
+            return tuple(self.step(np.array([desired_position], float), np.array([desired_velocity], float),
+                                   np.array([desired_acceleration], float),
+                                   np.array([measured_position], float))[0])
+        (dr, di), (mr, mi) = desired_position, measured_position
+        er, ei = dr - mr, di - mi
+        if self.precompensation == "none":
+            ur = ui = 0.0
+        else:
+            (vr, vi), c1 = desired_velocity, self.c1
+            ur, ui = dr + c1 * vr, di + c1 * vi
+            if self.c2:
+                (ar, ai), c2 = desired_acceleration, self.c2
+                ur, ui = ur + c2 * ar, ui + c2 * ai
+        kp = self._kp_s
+        ur, ui = ur + kp * er, ui + kp * ei
+        last = self._last_error_one
+        if self._has_d and last is not None:
+            kd = self._kd_s
+            ur, ui = ur + kd * (er - last[0]), ui + kd * (ei - last[1])
+        self._last_error_one = (er, ei)
+        if not (math.isfinite(ur) and math.isfinite(ui)):
+            self.step(np.array([desired_position], float), np.array([desired_velocity], float),
+                      np.array([desired_acceleration], float), np.array([measured_position], float))
+            raise ValidationError("controller output overflowed")
+        return ur, ui
 
 
 class DelayCompensator:
@@ -217,11 +255,15 @@ class DelayCompensator:
 
     def predict(self, measured, measured_s: float, now_s: float) -> np.ndarray:
         """The prediction at ``now_s`` [s] of ``measured`` ``(re, im)`` [m] stamped ``measured_s``; shape (2,)."""
+        return np.array(self.predict_one(measured, measured_s, now_s))
+
+    def predict_one(self, measured, measured_s: float, now_s: float) -> tuple[float, float]:
+        """:meth:`predict` as a tuple ``(re, im)`` [m]."""
         re, im = float(measured[0]), float(measured[1])
         hist = self._history
         start = max(measured_s, now_s - self.max_horizon_s)
         if now_s <= start or not hist or hist[0][0] > now_s:
-            return np.array([re, im])
+            return re, im
         # the command in force at `start`: the last one sent at or before it (none: from the first)
         i = 0
         while i + 1 < len(hist) and hist[i + 1][0] <= start:
@@ -236,5 +278,5 @@ class DelayCompensator:
                 re, im = u_re + (re - u_re) * k, u_im + (im - u_im) * k
                 tau = end
             if end >= now_s:
-                return np.array([re, im])
+                return re, im
             i += 1

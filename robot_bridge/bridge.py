@@ -55,7 +55,7 @@ from .actuator_sim import SimulatedActuators
 from .bus import BusError, CanBus, open_bus
 from .can_ids import Frame, Kind, acceptance_filter, parse_id
 from .e2e import ACCEPTED, AliveCounters, E2EChecker
-from .frames import decode, pack_command
+from .frames import CommandPacker, accepted_feedback_position_m, decode
 from .limits import SegmentLimiter
 from .node_monitor import STARTUP_GRACE_S, NodeMonitor  # noqa: F401  (STARTUP_GRACE_S: re-exported)
 from .transmission import Transmission
@@ -64,6 +64,7 @@ from .transmission import Transmission
 #: Feedback period of the simulated bus embedded in the bridge (virtual interface), in samples,
 #: unless sim_feedback_period_s is set; actuator-sim as its own process reports every sample.
 EMBEDDED_FEEDBACK_SAMPLES = 2
+_FEEDBACK = int(Kind.FEEDBACK)
 #: The send gate (Bridge._due_s): emission interval and tolerance, in sample times.
 SEND_INTERVAL, SEND_TOLERANCE = 0.7, 0.5
 
@@ -73,11 +74,16 @@ class FrameEncoder:
     def __init__(self, stats, fd: bool, robot_id: int):
         self.stats, self.fd, self.robot_id = stats, fd, robot_id
         self.counters = AliveCounters()
+        self._packers: dict[tuple[int, int], CommandPacker] = {}
 
-    def frames(self, s: int, joint_targets: np.ndarray):
-        """The frame set for segment ``s``."""
-        frames, saturated = pack_command(s, joint_targets, self.counters, fd=self.fd, robot_id=self.robot_id)
-        if saturated.any():
+    def frames(self, s: int, joint_targets):
+        """The frame set for segment ``s`` (the frames of ``pack_command``, by a :class:`CommandPacker`)."""
+        packer = self._packers.get((s, len(joint_targets)))
+        if packer is None:
+            packer = self._packers[(s, len(joint_targets))] = CommandPacker(s, len(joint_targets), self.fd,
+                                                                            self.robot_id)
+        frames, saturated = packer.pack(joint_targets, self.counters)
+        if saturated:
             self.stats.count("events", "saturated")
         return frames
 
@@ -366,8 +372,14 @@ class Bridge:
         if status not in ACCEPTED:
             self.svc.stats.count("rejected", f"e2e_{status}")
             return
+        if kind == _FEEDBACK:   # every field of an accepted feedback frame is valid: read, not decoded
+            if index >= len(self.seg[s].feedback.joints):
+                self.svc.stats.count("events", "foreign_frame")
+                return
+            self.on_joint_feedback(s, index, accepted_feedback_position_m(frame), rx_s)
+            return
         try:
-            decoded = decode(frame)
+            decode(frame)
         except ValidationError as exc:   # valid CRC and counter, but a field out of range
             self.svc.stats.count("rejected", "frame_field")
             self.svc.log.debug("bridge: %s", exc)
@@ -375,11 +387,6 @@ class Bridge:
         if kind == Kind.HEARTBEAT:
             with self.lock:
                 self.monitor.heard((s, index), now)
-            return
-        if index >= len(self.seg[s].feedback.joints):
-            self.svc.stats.count("events", "foreign_frame")
-            return
-        self.on_joint_feedback(s, index, decoded.position_m, rx_s)
 
     def on_joint_feedback(self, s: int, index: int, position_m: float, rx_s: float) -> None:
         """One joint's position [m] received at bus time ``rx_s``; ``measured`` when the set is complete."""

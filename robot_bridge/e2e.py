@@ -27,7 +27,7 @@ from .can_ids import Frame, Kind, _int, data_id, parse_id
 
 __all__ = [
     "E2EStatus", "ACCEPTED", "AliveCounter", "AliveCounters", "E2EChecker",
-    "crc8_sae_j1850", "e2e_crc", "COUNTER_MODULUS",
+    "crc8_sae_j1850", "e2e_crc", "e2e_crc_from", "id_crc_state", "COUNTER_MODULUS",
 ]
 
 #: The alive counter runs 0..14 and wraps to 0; 15 is never sent.
@@ -73,6 +73,23 @@ def e2e_crc(arbitration_id: int, payload: bytes) -> int:
     """
     did = data_id(arbitration_id)
     return crc8_sae_j1850(bytes((did & 0xFF, did >> 8)) + bytes(payload))
+
+
+def id_crc_state(arbitration_id: int) -> int:
+    """The CRC-8 register after the two data id bytes of :func:`e2e_crc`: one constant per id.
+
+    A sender that seals many frames on one id starts each from it (:func:`e2e_crc_from`).
+    """
+    did = data_id(arbitration_id)
+    return _TABLE[_TABLE[0xFF ^ (did & 0xFF)] ^ (did >> 8)]
+
+
+def e2e_crc_from(state: int, payload: bytes) -> int:
+    """:func:`e2e_crc` of ``payload`` from its id's :func:`id_crc_state`."""
+    crc, table = state, _TABLE
+    for byte in payload:
+        crc = table[crc ^ byte]
+    return crc ^ 0xFF
 
 
 def _seal(arbitration_id: int, body: bytes, extended: bool, fd: bool) -> Frame:

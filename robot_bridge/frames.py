@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import enum
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,13 +42,13 @@ from common.validate import finite_array
 
 from .can_ids import (FD_LENGTHS, MAX_JOINTS, Frame, Kind, _check_address, _flag, _int, check_robot_fits,
                       frame_id, parse_id)
-from .e2e import (_COMMAND, _FEEDBACK, _HEADER, COUNTER_MODULUS, AliveCounter, _check_counter, _counter_value,
-                  _length_ok, _seal, e2e_crc)
+from .e2e import (_COMMAND, _FEEDBACK, _HEADER, COUNTER_MODULUS, AliveCounter, AliveCounters, _check_counter,
+                  _counter_value, _length_ok, _seal, e2e_crc, e2e_crc_from, id_crc_state)
 
 __all__ = [
     "FeedbackStatus", "NodeState", "CommandFrame", "FeedbackFrame", "HeartbeatFrame",
     "raw_from_position_m", "position_m_from_raw", "command_frame_count", "command_lengths", "fd_length",
-    "pack_command", "pack_feedback", "pack_heartbeat", "decode", "check_robot_fits_protocol",
+    "pack_command", "CommandPacker", "accepted_feedback_position_m", "pack_feedback", "pack_heartbeat", "decode", "check_robot_fits_protocol",
     "LSB_M", "RAW_MIN", "RAW_MAX", "POSITION_MIN_M", "POSITION_MAX_M", "JOINTS_PER_FRAME",
 ]
 
@@ -209,6 +210,51 @@ def pack_command(segment: int, targets_m, counter, fd: bool = False,
     return frames, saturated
 
 
+class CommandPacker:
+    """The command frames of one segment, packed every sample by a sender that owns its counters.
+
+    ``pack(targets_m, counters)`` returns the frames of ``pack_command(segment, targets_m,
+    counters, fd, robot_id)`` with an :class:`AliveCounters`, byte for byte (unit-tested against
+    it), and whether any target saturated. What does not change between calls is computed once:
+    the ids, the payload layout of each frame (a ``struct`` format with its zero padding) and
+    each id's CRC start state (:func:`~robot_bridge.e2e.id_crc_state`); a call is plain int
+    work, about a sixth of :func:`pack_command`'s (issue 12). Targets are checked as there:
+    ``n`` values, each finite (else ValidationError, and no counter is drawn).
+    """
+
+    def __init__(self, segment: int, n: int, fd: bool = False, robot_id: int | None = None):
+        self.where = _check_address(segment, robot_id)
+        self.n = n = _int("n", n, 1, MAX_JOINTS)
+        self.fd = _flag("fd", fd)
+        self.extended = robot_id is not None
+        self.layout = []   # per frame: (id, CRC start state, first joint, joints, body format)
+        for k, length in enumerate(command_lengths(n, fd)):
+            ident = frame_id(Kind.COMMAND, segment, k, robot_id)
+            first = 0 if fd else JOINTS_PER_FRAME * k
+            count = n if fd else min(JOINTS_PER_FRAME, n - first)
+            body = struct.Struct(f"<B{count}h{length - _HEADER - 2 * count}x")
+            self.layout.append((ident, id_crc_state(ident), first, count, body))
+
+    def pack(self, targets_m, counters: AliveCounters) -> tuple[list[Frame], bool]:
+        """The frame set for ``targets_m`` (n joint targets [m]) and whether any saturated."""
+        if len(targets_m) != self.n:
+            raise ValidationError(f"{self.where}targets_m must have {self.n} entries, got {len(targets_m)}")
+        raw, saturated = [], False
+        for i, x in enumerate(targets_m):
+            x = float(x)
+            if not math.isfinite(x):
+                raise ValidationError(f"{self.where}targets_m[{i}] must be finite, got {x}")
+            q = round(min(max(x, -1.0), 1.0) * 1e6)   # as raw_from_position_m: half to even, then saturate
+            if q < RAW_MIN or q > RAW_MAX:
+                q, saturated = (RAW_MIN if q < RAW_MIN else RAW_MAX), True
+            raw.append(q)
+        frames = []
+        for ident, state, first, count, body in self.layout:
+            data = body.pack(counters.next(ident), *raw[first:first + count])
+            frames.append(Frame(ident, bytes((e2e_crc_from(state, data),)) + data, self.extended, self.fd))
+        return frames, saturated
+
+
 def pack_feedback(segment: int, joint: int, position_m: float, status, counter,
                   robot_id: int | None = None) -> Frame:
     """The feedback frame of one joint node: CRC, counter | status << 4, int16 position (DLC 4).
@@ -334,6 +380,15 @@ def _verified(frame) -> tuple[int, int, int, int | None, int, int]:
     if counter >= COUNTER_MODULUS:
         raise ValidationError(f"{_where(kind, segment, index)}alive counter must be in 0..14, got {counter}")
     return kind, segment, index, robot_id, counter, data[1] >> 4
+
+
+def accepted_feedback_position_m(frame: Frame) -> float:
+    """The position [m] of a feedback frame that :class:`~robot_bridge.e2e.E2EChecker` accepted.
+
+    The checker has verified what :func:`decode` verifies of a feedback frame (its length, CRC
+    and counter); the value is read directly, without decoding the whole frame again.
+    """
+    return int.from_bytes(frame.data[_HEADER:_HEADER + 2], "little", signed=True) * LSB_M
 
 
 _ESTOP = int(Kind.ESTOP)

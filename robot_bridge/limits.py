@@ -28,8 +28,11 @@ obey the segment's layout (and eq. (3) for symmetric layouts).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from common.errors import ValidationError
 from common.robot import RobotConfig, SegmentDesign
 
 from .transmission import Transmission
@@ -48,6 +51,9 @@ class SegmentLimiter:
         self.max_modulus_m = segment.reference_distance_m * fw.phi_max_rad
         self.joint_limit_m = np.asarray(segment.distance_m) * fw.phi_max_rad
         self.rate_limit_m_s = rate_limit_factor * fw.v_max_m_s
+        # eq. (6) per joint, (a_i, b_i) with rho_i = a_i re + b_i im: plain floats, because numpy's
+        # per-call cost on 2-vectors was most of a call here (issue 12)
+        self._decoder = [(float(a), float(b)) for a, b in self.layout.decoder]
         self.last_clarke: np.ndarray | None = None
         self.last_time_s: float | None = None
 
@@ -58,19 +64,25 @@ class SegmentLimiter:
 
     def apply(self, clarke_m, time_s: float) -> tuple[np.ndarray, np.ndarray, set[str]]:
         """Limit one command; returns (Clarke target, joint targets, {"displacement", "rate"} hits)."""
-        target = np.asarray(clarke_m, dtype=float).copy()
+        re, im = float(clarke_m[0]), float(clarke_m[1])
+        if not (math.isfinite(re) and math.isfinite(im)):
+            raise ValidationError(f"clarke_m must be finite, got [{re}, {im}]")
         hits: set[str] = set()
-        modulus = float(np.hypot(target[0], target[1]))
+        modulus = math.hypot(re, im)
         if modulus > self.max_modulus_m:
-            target *= self.max_modulus_m / modulus
+            scale = self.max_modulus_m / modulus
+            re, im = re * scale, im * scale
             hits.add("displacement")
-        if self.last_clarke is not None and self.last_time_s is not None:
+        last = self.last_clarke
+        if last is not None and self.last_time_s is not None:
             dt = max(time_s - self.last_time_s, 0.0)
-            step = target - self.last_clarke
-            joint_step = np.abs(self.transmission.joints(step)).max()
+            last_re, last_im = float(last[0]), float(last[1])
+            d_re, d_im = re - last_re, im - last_im
+            joint_step = max(abs(a * d_re + b * d_im) for a, b in self._decoder)
             allowed = self.rate_limit_m_s * dt
             if joint_step > allowed:
-                target = self.last_clarke + step * (allowed / joint_step)
+                scale = allowed / joint_step
+                re, im = last_re + d_re * scale, last_im + d_im * scale
                 hits.add("rate")
-        self.last_clarke, self.last_time_s = target, time_s
-        return target, self.transmission.joints(target), hits
+        self.last_clarke, self.last_time_s = np.array((re, im)), time_s
+        return self.last_clarke, np.array([a * re + b * im for a, b in self._decoder]), hits

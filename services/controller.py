@@ -30,8 +30,6 @@ from __future__ import annotations
 import threading
 import time
 
-import numpy as np
-
 from common import keys
 from common.config import Settings
 from common.control import ClarkeController, DelayCompensator
@@ -39,7 +37,7 @@ from common.robot import RobotConfig
 
 from .runtime import Service
 
-ZERO = np.zeros((1, 2))
+ZERO = (0.0, 0.0)
 
 
 class _Loop:
@@ -74,21 +72,20 @@ class _Loop:
                     self.predictor[s].reset()
                 svc.log.info("segment %d: measurements %s: commanding", s,
                              "resumed" if svc.stats.events.get("measured_timeout") else "arrived")
-            pos = np.array([d["position"]])
             now_s = time.time_ns() * 1e-9
             if self.predictor is not None:
-                measured_pos = self.predictor[s].predict(msg["position"], msg["stamp"] * 1e-9, now_s)[None]
+                measured_pos = self.predictor[s].predict_one(msg["position"], msg["stamp"] * 1e-9, now_s)
             else:
-                measured_pos = np.array([msg["position"]])
+                measured_pos = msg["position"]
             self.stale_desired[s] = desired[s].stamp_age_s(now) > self.settings.desired_timeout_s
             if self.stale_desired[s]:
                 svc.stats.count("events", "desired_stale_hold")
-                u = self.ctl[s].step(pos, ZERO, ZERO, measured_pos)
+                u = self.ctl[s].step_one(d["position"], ZERO, ZERO, measured_pos)
             else:
-                u = self.ctl[s].step(pos, np.array([d["velocity"]]), np.array([d["acceleration"]]), measured_pos)
-            self.out[s].put(position=u[0])
+                u = self.ctl[s].step_one(d["position"], d["velocity"], d["acceleration"], measured_pos)
+            self.out[s].put(position=u)
             if self.predictor is not None:
-                self.predictor[s].record(now_s, u[0])
+                self.predictor[s].record(now_s, u)
         svc.stats.latency("measured_to_command", (time.time_ns() - msg["stamp"]) * 1e-9)
 
     def watch(self, now: int) -> tuple[list[int], list[int]]:
