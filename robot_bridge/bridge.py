@@ -110,11 +110,21 @@ class _FeedbackSet:
             self.count += 1
         return self.count == len(self.fresh)
 
-    def take(self) -> np.ndarray:
-        """The complete set's joint values; the next set starts."""
+    def take(self) -> list[float]:
+        """The complete set's joint values (a copy); the next set starts."""
         self.fresh = [False] * len(self.fresh)
         self.count = 0
-        return np.array(self.joints)
+        return list(self.joints)
+
+
+def _clarke_of(layout):
+    """Eq. (5) for one layout in plain floats: ``f(joints) -> (re, im)`` [m] (numpy's per-call cost on a
+    5-vector was most of the work per measured set, issue 12)."""
+    rows = tuple(tuple(float(x) for x in row) for row in layout.encoder)
+
+    def clarke(joints):
+        return tuple(sum(e * rho for e, rho in zip(row, joints)) for row in rows)
+    return clarke
 
 
 class _Segment:
@@ -127,7 +137,7 @@ class _Segment:
         self.hold_pending = False
         self.pending_rx_ns = 0                        # when the pending command was taken in
         self.recover_from_measured = False
-        self.measured_clarke: np.ndarray | None = None
+        self.measured_clarke: tuple[float, float] | None = None
         self.feedback = _FeedbackSet(n)
         # (published [ns, CLOCK_REALTIME], bus time of its first feedback frame [s]) of the last
         # measured messages: a command is matched to the newest published before its stamp.
@@ -152,6 +162,7 @@ class Bridge:
         self.limiter = {s: SegmentLimiter(robot.segments[s], robot, settings.rate_limit_factor, self.transmission[s])
                         for s in segments}
         self.seg = {s: _Segment(robot.segments[s].n) for s in segments}
+        self.encoder_rows = {s: _clarke_of(robot.segments[s].layout) for s in segments}
         self.monitor = NodeMonitor([(s, j) for s in segments for j in range(robot.segments[s].n)],
                                    settings.heartbeat_period_s, svc.stats, svc.log,
                                    tick_period_s=self.sample_time_s if self.COMPENSATE_STALLS else None)
@@ -396,7 +407,7 @@ class Bridge:
             feedback = seg.feedback
             if feedback.add(index, position_m, rx_s) and not self.monitor.segment_silent(s):
                 joints = feedback.take()
-                clarke = self.transmission[s].clarke(joints)
+                clarke = self.encoder_rows[s](joints)
                 seg.measured_clarke = clarke
                 publish = (clarke, joints, feedback.first_rx_s)
                 seg.measured_sent.append((time.time_ns(), feedback.first_rx_s))

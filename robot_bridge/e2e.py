@@ -187,6 +187,10 @@ class E2EStatus(enum.StrEnum):
 ACCEPTED = frozenset({E2EStatus.INITIAL, E2EStatus.OK, E2EStatus.OK_LOST})
 
 
+#: Ids whose kind and CRC start state an :class:`E2EChecker` keeps (all of one robot's fit many times).
+_ID_CACHE = 4096
+
+
 class E2EChecker:
     """Receiver-side E2E check, per arbitration id, in the manner of AUTOSAR E2E profile 1.
 
@@ -230,6 +234,7 @@ class E2EChecker:
         self.max_delta_counter = _int("max_delta_counter", max_delta_counter, 1, COUNTER_MODULUS - 1)
         self._last_counter: dict[int, int | None] = {}
         self._last_ok_s: dict[int, float] = {}
+        self._ids: dict[tuple[int, bool], tuple[int, int]] = {}   # (id, extended) -> (kind, CRC start state)
         self.counts: collections.Counter = collections.Counter()
 
     def check(self, frame: Frame, now_s: float) -> E2EStatus:
@@ -259,12 +264,20 @@ class E2EChecker:
         return status
 
     def _classify(self, frame: Frame) -> E2EStatus:
-        kind = parse_id(frame.arbitration_id, frame.is_extended_id)[0]
+        ident = frame.arbitration_id
+        known = self._ids.get((ident, frame.is_extended_id))
+        if known is None:   # an id's kind and CRC start state are worked out once (issue 12)
+            if len(self._ids) >= _ID_CACHE:
+                self._ids.clear()
+            kind = parse_id(ident, frame.is_extended_id)[0]
+            known = self._ids[(ident, frame.is_extended_id)] = (kind, id_crc_state(ident))
+        kind, state = known
         if not _length_ok(kind, frame):
             return E2EStatus.BAD_LENGTH
-        if frame.data[0] != e2e_crc(frame.arbitration_id, frame.data[1:]):
+        data = frame.data
+        if data[0] != e2e_crc_from(state, data[1:]):
             return E2EStatus.CRC
-        ident, counter = frame.arbitration_id, frame.data[1] & 0xF
+        counter = data[1] & 0xF
         if counter >= COUNTER_MODULUS:
             self._last_counter[ident] = None
             return E2EStatus.WRONG_SEQUENCE

@@ -61,3 +61,26 @@ def test_an_accepted_feedback_frames_position_is_decodes():
         frame = pack_feedback(2, 4, position, FeedbackStatus(0), k % 15)
         assert checker.check(frame, float(k)) == ("initial" if k == 0 else "ok")
         assert accepted_feedback_position_m(frame) == decode(frame).position_m
+
+
+def test_the_checker_classifies_as_before_with_its_id_cache_full(monkeypatch):
+    import robot_bridge.e2e as e2e
+    monkeypatch.setattr(e2e, "_ID_CACHE", 3)     # cleared every few ids: the verdicts stay the same
+    checker = E2EChecker()
+    for k in range(30):
+        good = pack_feedback(k % 7, 1, 0.001, FeedbackStatus(0), (k // 7) % 15)
+        assert checker.check(good, float(k)) == ("initial" if k < 7 else "ok")
+        bad = type(good)(good.arbitration_id, bytes((good.data[0] ^ 1,)) + good.data[1:])
+        assert checker.check(bad, float(k)) == "crc"
+        assert checker.check(type(good)(good.arbitration_id, good.data[:3]), float(k)) == "bad_length"
+
+
+@pytest.mark.parametrize("psi", [None, [0.0, 1.0, 2.5, 4.0], [0.0, 2.0, 4.0, 4.5, 5.0, 6.0]])
+def test_the_bridges_float_encoder_is_the_layouts(psi):
+    from common.layout import JointLayout
+    from robot_bridge.bridge import _clarke_of
+    layout = JointLayout.symmetric(5, 0.01) if psi is None else JointLayout(psi, 0.012)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        rho = rng.normal(0, 0.003, layout.n)
+        np.testing.assert_allclose(_clarke_of(layout)(list(rho)), layout.clarke_from_joints(rho), rtol=1e-12, atol=1e-17)
