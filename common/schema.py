@@ -73,6 +73,8 @@ def encode(kind: str, seq: int, stamp_ns: int, **fields: Any) -> bytes:
 
 def _int_field(msg: dict, name: str) -> int:
     value = msg.get(name)
+    if type(value) is int and 0 <= value <= _MAX_INT:   # the common case, without the ABC checks
+        return value
     if value is None:
         raise SchemaError("missing", f"field {name!r} is missing")
     if isinstance(value, bool) or not isinstance(value, int):
@@ -84,6 +86,12 @@ def _int_field(msg: dict, name: str) -> int:
 
 def _float_list(msg: dict, name: str, length: int | None) -> list[float]:
     value = msg.get(name)
+    if type(value) is list and (length is None or len(value) == length):
+        for x in value:   # the common case: finite floats (x - x is nan for nan and +-inf), returned as they are
+            if type(x) is not float or x - x:
+                break
+        else:
+            return value
     if value is None:
         raise SchemaError("missing", f"field {name!r} is missing")
     if not isinstance(value, (list, tuple)):

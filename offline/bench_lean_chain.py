@@ -35,6 +35,13 @@ ROLES = ("trajectory", "controller", "bridge")
 _ROLE = r"""
 import json, math, struct, sys, time, msgpack, zenoh
 role, ep, segments, ts, fb_every = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4]), int(sys.argv[5])
+prio = int(sys.argv[6])
+import os, threading
+rt = threading.local()
+def realtime():                                               # as Service.make_realtime: once per thread
+    if prio and not getattr(rt, "done", False):
+        rt.done = True
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
 c = zenoh.Config()
 c.insert_json5("mode", '"peer"'); c.insert_json5("scouting/multicast/enabled", "false")
 c.insert_json5("connect/endpoints", '["%s"]' % ep)
@@ -50,6 +57,7 @@ with zenoh.open(c) as session:
         out = [pub(s, "desired") for s in range(segments)]
         latest = [None] * segments
         def on_measured(sample, n=n):
+            realtime()
             n["delivered"] += 1
             latest[0] = sample.payload.to_bytes()
         ents += [session.declare_subscriber(key(s, "measured"), on_measured) for s in range(segments)]
@@ -58,10 +66,12 @@ with zenoh.open(c) as session:
         desired = [None] * segments
         seq = [0] * segments
         def on_desired(sample, n=n):
+            realtime()
             n["delivered"] += 1
             d = unpack(sample.payload.to_bytes())
             desired[int(str(sample.key_expr).split("/")[2])] = d["position"]
         def on_measured(sample, n=n):
+            realtime()
             n["delivered"] += 1
             s = int(str(sample.key_expr).split("/")[2])
             m = unpack(sample.payload.to_bytes())
@@ -81,6 +91,7 @@ with zenoh.open(c) as session:
         coef = [(0.01 * math.cos(p), 0.01 * math.sin(p)) for p in psi]
         frame = bytearray(8)
         def on_command(sample, n=n):
+            realtime()
             n["delivered"] += 1
             m = unpack(sample.payload.to_bytes())
             re, im = m["position"]
@@ -99,7 +110,7 @@ with zenoh.open(c) as session:
     t0, c0 = time.monotonic(), time.process_time()
     base = dict(n)
     seqs, k = [0] * segments, 0
-    import threading
+    realtime()
     stop = threading.Event()
     threading.Thread(target=lambda: (sys.stdin.readline(), stop.set()), daemon=True).start()
     while role != "controller" and not stop.is_set():
@@ -137,11 +148,13 @@ with zenoh.open(c) as session:
 
 
 def lean_chain(segments: int = 4, sample_time_s: float = 0.01, feedback_samples: int = 2, seconds: float = 6.0,
-               endpoint: str | None = None) -> dict:
+               endpoint: str | None = None, realtime_priority: int = 0) -> dict:
     """Run the lean chain for ``seconds``; returns per role ``{cpu_pct, delivered_per_s, put_per_s, late_pct}``,
     ``services_cpu_pct`` (their sum) and ``sense_to_frame_us`` ``{p50, p99, count}`` (the bridge's).
 
-    Starts its own router unless ``endpoint`` is given.
+    Starts its own router unless ``endpoint`` is given. ``realtime_priority`` > 0: each process's
+    tick thread and callback threads run SCHED_FIFO at that priority, as the services' do with
+    ``realtime_priority`` (needs root or CAP_SYS_NICE).
     """
     router = None
     if endpoint is None:
@@ -150,7 +163,8 @@ def lean_chain(segments: int = 4, sample_time_s: float = 0.01, feedback_samples:
     try:
         for role in ROLES:
             procs[role] = subprocess.Popen(
-                [sys.executable, "-c", _ROLE, role, endpoint, str(segments), str(sample_time_s), str(feedback_samples)],
+                [sys.executable, "-c", _ROLE, role, endpoint, str(segments), str(sample_time_s), str(feedback_samples),
+                 str(realtime_priority)],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         for role, p in procs.items():
             if p.stdout.readline().strip() != "ready":
@@ -174,7 +188,8 @@ def lean_chain(segments: int = 4, sample_time_s: float = 0.01, feedback_samples:
                     p.kill()
         if router is not None:
             stop(router)
-    out = {"segments": segments, "rate_hz": 1.0 / sample_time_s, "feedback_samples": feedback_samples, "roles": {}}
+    out = {"segments": segments, "rate_hz": 1.0 / sample_time_s, "feedback_samples": feedback_samples,
+           "realtime_priority": realtime_priority, "roles": {}}
     for role, r in raw.items():
         wall = r["wall_s"]
         out["roles"][role] = {"cpu_pct": 100.0 * r["cpu_s"] / wall, "delivered_per_s": r["delivered"] / wall,
@@ -192,7 +207,7 @@ def describe(row: dict) -> str:
     s2f = row["sense_to_frame_us"]
     return (f"{row['rate_hz']:6.0f} Hz, {row['segments']:2d} segments: CPU {row['services_cpu_pct']:5.1f}% of a core "
             f"({roles}); sense -> frame p50 {s2f['p50'] or float('nan'):6.0f} us p99 {s2f['p99'] or float('nan'):6.0f} us; "
-            f"late ticks {late:.2f}%")
+            f"late ticks {late:.2f}%" + (f" (SCHED_FIFO {row['realtime_priority']})" if row.get("realtime_priority") else ""))
 
 
 if __name__ == "__main__":
@@ -201,7 +216,9 @@ if __name__ == "__main__":
     ap.add_argument("--segments", default="4")
     ap.add_argument("--rates", default="100")
     ap.add_argument("--seconds", type=float, default=6.0)
+    ap.add_argument("--realtime-priority", type=int, default=0)
     args = ap.parse_args()
     for rate in (float(r) for r in args.rates.split(",")):
         for segs in (int(s) for s in args.segments.split(",")):
-            print(describe(lean_chain(segs, 1.0 / rate, seconds=args.seconds)), flush=True)
+            print(describe(lean_chain(segs, 1.0 / rate, seconds=args.seconds, realtime_priority=args.realtime_priority)),
+                  flush=True)

@@ -376,7 +376,7 @@ def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, r
     progress("== the lean chain: the chain's traffic with the least Python per message (offline/bench_lean_chain.py)")
     results["lean_chain"] = []
     for segments, ts in LEAN_RUNS:
-        row = lean_chain(segments, ts, seconds=min(seconds, 6.0))
+        row = lean_chain(segments, ts, seconds=min(seconds, 6.0), realtime_priority=realtime_priority)
         results["lean_chain"].append(row)
         progress("  " + describe_lean(row))
     if only in ("all", "bridge"):
