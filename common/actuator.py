@@ -76,3 +76,39 @@ class PT1Actuators:
             return self.position_m.copy()
         a = self.noise_amplitude_m
         return self.position_m + self.rng.uniform(-a, a, self.position_m.shape)
+
+
+class PT1Joints:
+    """One segment's PT1 actuators in plain floats: :class:`PT1Actuators` for a service that steps
+    a few joints every sample (the stand-in plant at 1 kHz, issue 12).
+
+    The same law and the same values: ``step(u)`` is :math:`y \\leftarrow a y + (1 - a) u` with
+    :math:`a = e^{-T_s/T_1}`, and ``measure()`` adds the noise a :class:`PT1Actuators` of the same
+    generator adds, drawn ``block`` samples at a time (a Generator's uniform draws in one call
+    are the draws of successive calls, so the stream is the same; unit-tested). Targets and
+    positions are lists of n floats.
+    """
+
+    def __init__(self, n: int, time_constant_s: float, sample_time_s: float, noise_amplitude_m: float = 0.0,
+                 rng: np.random.Generator | None = None, block: int = 256):
+        self._bank = PT1Actuators(np.zeros(n), time_constant_s, sample_time_s, noise_amplitude_m, rng)
+        self.n, self.pole = n, self._bank.pole
+        self.position_m = [0.0] * n
+        self._block, self._noise, self._next = block, [], 0
+
+    def step(self, command_m) -> None:
+        """Hold ``command_m`` (n finite floats [m]) for one step."""
+        a, b = self.pole, 1.0 - self.pole
+        self.position_m = [y * a + b * float(u) for y, u in zip(self.position_m, command_m, strict=True)]
+
+    def measure(self) -> list[float]:
+        """The position as a sensor reports it: true position plus uniform noise [m]."""
+        amplitude = self._bank.noise_amplitude_m
+        if amplitude == 0.0:
+            return list(self.position_m)
+        if self._next == len(self._noise):
+            self._noise = self._bank.rng.uniform(-amplitude, amplitude, (self._block, self.n)).tolist()
+            self._next = 0
+        noise = self._noise[self._next]
+        self._next += 1
+        return [y + e for y, e in zip(self.position_m, noise)]

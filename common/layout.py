@@ -186,3 +186,26 @@ def joints_between(rho_b, layout_b: JointLayout, layout_a: JointLayout,
     if match == "bending":
         rho_bar = rho_bar * (layout_a.reference_distance_m / layout_b.reference_distance_m)
     return layout_a.joints_from_clarke(rho_bar)
+
+
+def float_encoder(layout: JointLayout):
+    """Eq. (5) of ``layout`` in plain floats: ``f(joints) -> (re, im)`` [m], joints a sequence of n floats.
+
+    For services that encode one segment per message: numpy's per-call cost on a 5-vector was most
+    of that work (issue 12). No checks: the caller passes n finite values.
+    """
+    rows = tuple(tuple(float(x) for x in row) for row in layout.encoder)
+
+    def encode(joints):
+        return tuple(sum(e * rho for e, rho in zip(row, joints)) for row in rows)
+    return encode
+
+
+def float_decoder(layout: JointLayout):
+    """Eq. (6) of ``layout`` in plain floats: ``f((re, im)) -> [rho_1 .. rho_n]`` [m] (see :func:`float_encoder`)."""
+    rows = tuple((float(a), float(b)) for a, b in layout.decoder)
+
+    def decode(clarke):
+        re, im = clarke
+        return [a * re + b * im for a, b in rows]
+    return decode

@@ -48,6 +48,7 @@ import numpy as np
 from common import keys
 from common.config import Settings
 from common.errors import SchemaError, ValidationError
+from common.layout import float_encoder
 from common.robot import RobotConfig
 from services.runtime import Service
 
@@ -117,16 +118,6 @@ class _FeedbackSet:
         return list(self.joints)
 
 
-def _clarke_of(layout):
-    """Eq. (5) for one layout in plain floats: ``f(joints) -> (re, im)`` [m] (numpy's per-call cost on a
-    5-vector was most of the work per measured set, issue 12)."""
-    rows = tuple(tuple(float(x) for x in row) for row in layout.encoder)
-
-    def clarke(joints):
-        return tuple(sum(e * rho for e, rho in zip(row, joints)) for row in rows)
-    return clarke
-
-
 class _Segment:
     """A segment's command-side state in the bridge (under ``Bridge.lock``)."""
 
@@ -162,7 +153,7 @@ class Bridge:
         self.limiter = {s: SegmentLimiter(robot.segments[s], robot, settings.rate_limit_factor, self.transmission[s])
                         for s in segments}
         self.seg = {s: _Segment(robot.segments[s].n) for s in segments}
-        self.encoder_rows = {s: _clarke_of(robot.segments[s].layout) for s in segments}
+        self.encode_clarke = {s: float_encoder(robot.segments[s].layout) for s in segments}   # eq. (5)
         self.monitor = NodeMonitor([(s, j) for s in segments for j in range(robot.segments[s].n)],
                                    settings.heartbeat_period_s, svc.stats, svc.log,
                                    tick_period_s=self.sample_time_s if self.COMPENSATE_STALLS else None)
@@ -407,7 +398,7 @@ class Bridge:
             feedback = seg.feedback
             if feedback.add(index, position_m, rx_s) and not self.monitor.segment_silent(s):
                 joints = feedback.take()
-                clarke = self.encoder_rows[s](joints)
+                clarke = self.encode_clarke[s](joints)
                 seg.measured_clarke = clarke
                 publish = (clarke, joints, feedback.first_rx_s)
                 seg.measured_sent.append((time.time_ns(), feedback.first_rx_s))

@@ -41,14 +41,19 @@ class Stats:
             self._latency.setdefault(kind, deque(maxlen=2000)).append(seconds)
 
     def snapshot(self) -> dict:
-        """Copies of every table, the latency percentiles, status and detail."""
+        """Copies of every table, the latency percentiles, status and detail.
+
+        The tables are copied under the lock and the percentiles computed after it is released:
+        the control path's :meth:`count` and :meth:`latency` never wait for the sort (about a
+        millisecond per second of a controller's samples, issue 12).
+        """
         with self._lock:
-            lat = {}
-            for kind, values in self._latency.items():
-                if values:
-                    arr = np.fromiter(values, float) * 1e6
-                    lat[kind] = {"p50": float(np.percentile(arr, 50)), "p99": float(np.percentile(arr, 99)),
-                                 "max": float(arr.max()), "count": int(arr.size)}
-            return {"received": dict(self.received), "published": dict(self.published),
-                    "rejected": dict(self.rejected), "dropped": dict(self.dropped), "events": dict(self.events),
-                    "latency_us": lat, "status": self.status, "detail": dict(self.detail)}
+            samples = {kind: list(values) for kind, values in self._latency.items() if values}
+            tables = {"received": dict(self.received), "published": dict(self.published),
+                      "rejected": dict(self.rejected), "dropped": dict(self.dropped), "events": dict(self.events)}
+        lat = {}
+        for kind, values in samples.items():
+            arr = np.array(values) * 1e6
+            p50, p99 = np.percentile(arr, (50, 99))
+            lat[kind] = {"p50": float(p50), "p99": float(p99), "max": float(arr.max()), "count": int(arr.size)}
+        return {**tables, "latency_us": lat, "status": self.status, "detail": dict(self.detail)}

@@ -42,3 +42,17 @@ def test_predict_one_is_predict():
         p.record(1.0 + 0.01 * i, (0.001 * i, -0.0005 * i))
     for measured_s, now_s in ((0.99, 1.2), (1.03, 1.095), (1.05, 1.05), (1.2, 1.1)):
         assert p.predict_one((0.002, 0.001), measured_s, now_s) == tuple(p.predict((0.002, 0.001), measured_s, now_s))
+
+
+@pytest.mark.parametrize("noise", [0.0, 1e-4])
+def test_pt1_joints_are_pt1_actuators_value_for_value(noise):
+    from common.actuator import PT1Actuators, PT1Joints
+    bank = PT1Actuators(np.zeros(5), 0.2, 0.001, noise, np.random.default_rng(11))
+    joints = PT1Joints(5, 0.2, 0.001, noise, np.random.default_rng(11), block=7)   # several blocks
+    rng = np.random.default_rng(0)
+    for k in range(100):
+        assert joints.measure() == bank.measure().tolist()
+        u = rng.normal(0, 0.01, 5)
+        bank.step(u)
+        joints.step(list(u))
+        np.testing.assert_allclose(joints.position_m, bank.position_m, rtol=1e-15, atol=1e-18)

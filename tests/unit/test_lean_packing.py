@@ -76,11 +76,13 @@ def test_the_checker_classifies_as_before_with_its_id_cache_full(monkeypatch):
 
 
 @pytest.mark.parametrize("psi", [None, [0.0, 1.0, 2.5, 4.0], [0.0, 2.0, 4.0, 4.5, 5.0, 6.0]])
-def test_the_bridges_float_encoder_is_the_layouts(psi):
-    from common.layout import JointLayout
-    from robot_bridge.bridge import _clarke_of
+def test_the_float_encoder_and_decoder_are_the_layouts(psi):
+    from common.layout import JointLayout, float_decoder, float_encoder
     layout = JointLayout.symmetric(5, 0.01) if psi is None else JointLayout(psi, 0.012)
     rng = np.random.default_rng(3)
     for _ in range(20):
-        rho = rng.normal(0, 0.003, layout.n)
-        np.testing.assert_allclose(_clarke_of(layout)(list(rho)), layout.clarke_from_joints(rho), rtol=1e-12, atol=1e-17)
+        rho, clarke = rng.normal(0, 0.003, layout.n), rng.normal(0, 0.003, 2)
+        np.testing.assert_allclose(float_encoder(layout)(list(rho)), layout.clarke_from_joints(rho), rtol=1e-12,
+                                   atol=1e-17)
+        np.testing.assert_allclose(float_decoder(layout)(tuple(clarke)), layout.joints_from_clarke(clarke),
+                                   rtol=1e-12, atol=1e-17)
