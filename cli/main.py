@@ -489,8 +489,9 @@ def _add_offline_commands(sub) -> None:
                       later="--segments will select segments, as in run and status")
     s.add_argument("--seconds", type=float, default=8.0, help="measurement time per run")
     s.add_argument("--json", default=None, help="also write the figures to this file")
-    s.add_argument("--only", choices=("all", "bridge", "scaling"), default="all",
-                   help="bridge: only the bridge figures; scaling: only the segment and robot scaling at 100 Hz")
+    s.add_argument("--only", choices=("all", "bridge", "scaling", "1khz"), default="all",
+                   help="bridge: only the bridge figures; scaling: only the segment and robot scaling at 100 Hz; "
+                        "1khz: only the stand-in plant's chain at 1 kHz (--segment-counts)")
     s.add_argument("--realtime-priority", type=int, default=0,
                    help="run the control threads SCHED_FIFO at this priority (needs root)")
     s.set_defaults(func=cmd_bench_net)

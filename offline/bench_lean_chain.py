@@ -81,7 +81,10 @@ with zenoh.open(c) as session:
             (mr, mi), (dr, di) = m["position"], d
             u = [dr + 10.0 * (dr - mr), di + 10.0 * (di - mi)]
             seq[s] += 1
-            out[s].put(pack({"v": 1, "seq": seq[s], "stamp": time.time_ns(), "position": u, "sensed": m["stamp"]}))
+            try:
+                out[s].put(pack({"v": 1, "seq": seq[s], "stamp": time.time_ns(), "position": u, "sensed": m["stamp"]}))
+            except zenoh.ZError:   # the session is closing
+                return
             n["put"] += 1
         ents += [session.declare_subscriber(key(s, "desired"), on_desired) for s in range(segments)]
         ents += [session.declare_subscriber(key(s, "measured"), on_measured) for s in range(segments)]
@@ -205,7 +208,8 @@ def describe(row: dict) -> str:
     roles = ", ".join(f"{k} {v['cpu_pct']:.1f}" for k, v in row["roles"].items())
     late = max((v["late_pct"] or 0.0) for v in row["roles"].values())
     s2f = row["sense_to_frame_us"]
-    return (f"{row['rate_hz']:6.0f} Hz, {row['segments']:2d} segments: CPU {row['services_cpu_pct']:5.1f}% of a core "
+    return (f"{row['rate_hz']:6.0f} Hz, {row['segments']:2d} segments, feedback every {row['feedback_samples']} "
+            f"sample(s): CPU {row['services_cpu_pct']:5.1f}% of a core "
             f"({roles}); sense -> frame p50 {s2f['p50'] or float('nan'):6.0f} us p99 {s2f['p99'] or float('nan'):6.0f} us; "
             f"late ticks {late:.2f}%" + (f" (SCHED_FIFO {row['realtime_priority']})" if row.get("realtime_priority") else ""))
 

@@ -318,8 +318,9 @@ def scaling(segment_counts=(1, 4, 8, 16), robots: int = 2, robot_segments: int =
     return rows
 
 
-#: The lean chain's runs in bench-net: (segments, sample time [s]).
-LEAN_RUNS = ((4, 0.01), (4, 0.001), (8, 0.001))
+#: The lean chain's runs in bench-net: (segments, sample time [s], feedback every so many samples). Every
+#: second sample is the bridge chain's traffic (its embedded bus); every sample the stand-in plant's (rate_1khz).
+LEAN_RUNS = ((4, 0.01, 2), (4, 0.001, 2), (4, 0.001, 1), (8, 0.001, 1))
 
 
 def zenoh_floor(seconds: float = 5.0) -> dict:
@@ -350,6 +351,49 @@ def _multiple(lat: dict, bare_p50: float) -> str:
     return f"{p50 / bare_p50:6.1f} x bare" if bare_p50 > 0 else ""
 
 
+def rate_1khz(segment_counts, seconds: float, progress=print) -> list[dict]:
+    """The stand-in plant's chain at 1 kHz per segment count: late cycles of the periodic services,
+    commands per measurement; sustained = every periodic service under 0.1% late cycles."""
+    rows = []
+    progress(f"== segments at 1 kHz ({seconds:.0f} s each): late cycles = started more than one period late")
+    for S in segment_counts:
+        system = _System(S, 0.001)
+        try:
+            system.wait_ready()
+            system.goto_all(S)
+            base = {k: dict(v.get("detail", {})) for k, v in system.stats.items()}
+            base_pub = dict(system.stats["controller"]["published"])
+            base_rx = dict(system.stats["controller"]["received"])
+            cpu0, t0 = {name: _cpu_s(pid) for name, pid in system.pids.items()}, time.monotonic()
+            time.sleep(seconds)
+            wall = time.monotonic() - t0
+            row = {"segments": S, "cpu_pct": {name: 100.0 * (_cpu_s(pid) - cpu0[name]) / wall
+                                              for name, pid in system.pids.items()}}
+            for service in ("trajectory", "sim-plant"):
+                d = system.stats[service]["detail"]
+                cycles = d["cycles"] - base[service].get("cycles", 0)
+                late = d["late_cycles"] - base[service].get("late_cycles", 0)
+                row[service] = {"cycles": cycles, "late": late, "late_pct": 100.0 * late / max(cycles, 1)}
+            c = system.stats["controller"]
+            commands = c["published"].get("command", 0) - base_pub.get("command", 0)
+            measured = c["received"].get("measured", 0) - base_rx.get("measured", 0)
+            row["controller"] = {"commands": commands, "measured": measured,
+                                 "measured_to_command_p99_us": c["latency_us"].get("measured_to_command", {}).get("p99")}
+            row["late_pct"] = {service: row[service]["late_pct"] for service in ("trajectory", "sim-plant")}
+            ok = max(row["late_pct"].values()) < 0.1
+            row["sustained"] = ok
+            progress(f"  {S:>2} segments: trajectory late {row['trajectory']['late_pct']:.3f}% of "
+                     f"{row['trajectory']['cycles']}, plant late {row['sim-plant']['late_pct']:.3f}% of "
+                     f"{row['sim-plant']['cycles']}, controller {commands} commands / {measured} measured, "
+                     f"p99 measured->command {row['controller']['measured_to_command_p99_us'] or float('nan'):.0f} us"
+                     f"  {'sustained' if ok else 'NOT sustained'}; CPU "
+                     + ", ".join(f"{k} {v:.1f}" for k, v in row["cpu_pct"].items()))
+            rows.append(row)
+        finally:
+            system.close()
+    return rows
+
+
 def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, realtime_priority: int = 0,
         only: str = "all") -> dict:
     """The sustained-rate runs per segment count: late cycles, commands per measurement, CPU.
@@ -375,8 +419,8 @@ def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, r
              f"({cost['messages_per_s']:.0f} messages/s)")
     progress("== the lean chain: the chain's traffic with the least Python per message (offline/bench_lean_chain.py)")
     results["lean_chain"] = []
-    for segments, ts in LEAN_RUNS:
-        row = lean_chain(segments, ts, seconds=min(seconds, 6.0), realtime_priority=realtime_priority)
+    for segments, ts, feedback in LEAN_RUNS:
+        row = lean_chain(segments, ts, feedback, seconds=min(seconds, 6.0), realtime_priority=realtime_priority)
         results["lean_chain"].append(row)
         progress("  " + describe_lean(row))
     if only in ("all", "bridge"):
@@ -407,6 +451,9 @@ def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, r
                      f"{lean['sense_to_frame_us']['p50']:.0f} us")
         if only == "bridge":
             return results
+    if only == "1khz":
+        results["rate_1khz"] = rate_1khz(segment_counts, seconds, progress)
+        return results
     if only in ("all", "scaling"):
         progress("== scaling at 100 Hz, bridge chain: CPU and sense -> frame per segment count, and 2 robots x 4 "
                  "segments on one router")
@@ -426,36 +473,5 @@ def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, r
             results["latency_100hz"][name] = lat
     finally:
         system.close()
-    progress(f"== segments at 1 kHz ({seconds:.0f} s each): late cycles = started more than one period late")
-    for S in segment_counts:
-        system = _System(S, 0.001)
-        try:
-            system.wait_ready()
-            system.goto_all(S)
-            base = {k: dict(v.get("detail", {})) for k, v in system.stats.items()}
-            base_pub = dict(system.stats["controller"]["published"])
-            base_rx = dict(system.stats["controller"]["received"])
-            time.sleep(seconds)
-            row = {"segments": S}
-            for service in ("trajectory", "sim-plant"):
-                d = system.stats[service]["detail"]
-                cycles = d["cycles"] - base[service].get("cycles", 0)
-                late = d["late_cycles"] - base[service].get("late_cycles", 0)
-                row[service] = {"cycles": cycles, "late": late, "late_pct": 100.0 * late / max(cycles, 1)}
-            c = system.stats["controller"]
-            commands = c["published"].get("command", 0) - base_pub.get("command", 0)
-            measured = c["received"].get("measured", 0) - base_rx.get("measured", 0)
-            row["controller"] = {"commands": commands, "measured": measured,
-                                 "measured_to_command_p99_us": c["latency_us"].get("measured_to_command", {}).get("p99")}
-            row["late_pct"] = {service: row[service]["late_pct"] for service in ("trajectory", "sim-plant")}
-            ok = max(row["late_pct"].values()) < 0.1
-            row["sustained"] = ok
-            progress(f"  {S:>2} segments: trajectory late {row['trajectory']['late_pct']:.3f}% of "
-                     f"{row['trajectory']['cycles']}, plant late {row['sim-plant']['late_pct']:.3f}% of "
-                     f"{row['sim-plant']['cycles']}, controller {commands} commands / {measured} measured, "
-                     f"p99 measured->command {row['controller']['measured_to_command_p99_us'] or float('nan'):.0f} us"
-                     f"  {'sustained' if ok else 'NOT sustained'}")
-            results["rate_1khz"].append(row)
-        finally:
-            system.close()
+    results["rate_1khz"] = rate_1khz(segment_counts, seconds, progress)
     return results

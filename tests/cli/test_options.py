@@ -104,6 +104,7 @@ def test_bench_net_counts_are_segment_counts(capsys):
     parser = cli_main.build_parser()
     assert parser.parse_args(["bench-net"]).segment_counts == "1,2,4,8,12"
     assert parser.parse_args(["bench-net", "--segment-counts", "1,4"]).segment_counts == "1,4"
+    assert parser.parse_args(["bench-net", "--only", "1khz"]).only == "1khz"
     assert capsys.readouterr().err == ""
     assert parser.parse_args(["bench-net", "--segments", "2,8"]).segment_counts == "2,8"
     assert len(deprecations(capsys.readouterr().err)) == 1
