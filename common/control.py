@@ -264,10 +264,11 @@ class DelayCompensator:
         start = max(measured_s, now_s - self.max_horizon_s)
         if now_s <= start or not hist or hist[0][0] > now_s:
             return re, im
-        # the command in force at `start`: the last one sent at or before it (none: from the first)
-        i = 0
-        while i + 1 < len(hist) and hist[i + 1][0] <= start:
-            i += 1
+        # the command in force at `start`: the last one sent at or before it (none: from the first),
+        # looked for from the newest: `start` is a few samples back, the history 64 commands long
+        i = len(hist) - 1
+        while i > 0 and hist[i][0] > start:
+            i -= 1
         tau = max(start, hist[i][0])
         t1 = self.time_constant_s
         while True:

@@ -1,8 +1,8 @@
 """Profile the bridge chain's processes with py-spy while it runs (issue 12's "profile first").
 
-``python -m offline.profile_chain [--segments 4] [--seconds 10] [--rate 100] [--out DIR]`` starts
-the chain of ``clarke bench-net`` (router, bridge with its simulated bus, controller, trajectory,
-planner), sends every segment on a motion, and samples each service at once with
+``python -m offline.profile_chain [--segments 4] [--seconds 10] [--rate 100] [--plant bridge|sim-plant]
+[--out DIR]`` starts the chain of ``clarke bench-net`` (router, bridge with its simulated bus or the
+stand-in plant of its 1 kHz rows, controller, trajectory, planner), sends every segment on a motion, and samples each service at once with
 ``py-spy record --gil --format raw`` (py-spy is a test dependency), which samples the thread
 that holds the GIL: the process's Python work, Zenoh callbacks included. It prints, per
 service, its CPU over the same window, the share of it spent in Python, and the samples by the
@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from .bench_net import _cpu_s, _start_bridge_chains
+from .bench_net import _cpu_s, _start_bridge_chains, _System
 
 PROJECT = ("common/", "services/", "robot_bridge/", "offline/", "cli/")
 
@@ -63,13 +63,19 @@ def main(argv=None) -> int:
     p.add_argument("--rate", type=float, default=100.0, help="sample rate of the chain [Hz]")
     p.add_argument("--spy-rate", type=int, default=200, help="py-spy samples per second")
     p.add_argument("--out", default="out/profile", help="directory for the raw stacks")
+    p.add_argument("--plant", choices=("bridge", "sim-plant"), default="bridge",
+                   help="the bridge with its simulated bus (default), or the stand-in plant of bench-net's 1 kHz rows")
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     spy = Path(sys.executable).with_name("py-spy")
-    systems = _start_bridge_chains(1, args.segments, 1.0 / args.rate)
-    system = systems[0]
+    if args.plant == "bridge":
+        system = _start_bridge_chains(1, args.segments, 1.0 / args.rate)[0]
+    else:
+        system = _System(args.segments, 1.0 / args.rate)
     try:
+        if args.plant != "bridge":
+            system.wait_ready()
         system.goto_all(args.segments)
         time.sleep(1.0)
         procs = {}

@@ -181,6 +181,8 @@ class SegmentInputs:
             count = 0
             mono = time.monotonic_ns() if self._min_interval_ns else 0
             for segment, inbound, queue in self._order:
+                if not queue:   # looked at without the lock: a sample appended after this look is drained by
+                    continue    # the drain its callback starts (event inputs), or by the next poll
                 if mono and mono < self._not_before[inbound.key]:
                     if queue and not self.polled:  # delivered less than min_interval ago: wait (bounded)
                         self._hold_until(self._not_before[inbound.key])
