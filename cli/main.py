@@ -97,7 +97,7 @@ def cmd_bench_net(args) -> int:
 
     counts = tuple(int(x) for x in args.segment_counts.split(","))
     results = run(counts, seconds=args.seconds, progress=_out, realtime_priority=args.realtime_priority,
-                  only=args.only)
+                  only=args.only, controllers=args.controllers)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)
@@ -492,6 +492,8 @@ def _add_offline_commands(sub) -> None:
     s.add_argument("--only", choices=("all", "bridge", "scaling", "1khz"), default="all",
                    help="bridge: only the bridge figures; scaling: only the segment and robot scaling at 100 Hz; "
                         "1khz: only the stand-in plant's chain at 1 kHz (--segment-counts)")
+    s.add_argument("--controllers", type=int, default=1,
+                   help="1 kHz rows: split the segments over this many controller instances (one per group)")
     s.add_argument("--realtime-priority", type=int, default=0,
                    help="run the control threads SCHED_FIFO at this priority (needs root)")
     s.set_defaults(func=cmd_bench_net)

@@ -44,7 +44,7 @@ class _System:
     the plant, controller, trajectory and planner, and an observer session reading its stats."""
 
     def __init__(self, segments: int, sample_time_s: float, plant: str = "sim-plant", robot: str = ROBOT,
-                 endpoint: str | None = None):
+                 endpoint: str | None = None, controllers: int = 1):
         self.endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
         self.robot, self.segments = robot, segments
         env = dict(os.environ, CLARKE_ZENOH_CONNECT=self.endpoint, CLARKE_ROBOT=robot,
@@ -56,24 +56,37 @@ class _System:
         env["CLARKE_ROBOT_FILE"] = self.robot_file
         self.procs = []
         self.pids = {}
-        chain = (plant, "controller", "trajectory", "planner")
-        for service in chain if endpoint else ("router", *chain):
-            self.procs.append(subprocess.Popen([sys.executable, "-m", "cli.main", "run", service], env=env,
+        # controllers > 1: one controller instance per contiguous group of segments (the paper runs
+        # one framework instance per segment), named "controller <first>-<last>"
+        groups = [list(g) for g in _split(range(segments), controllers)] if controllers > 1 else [None]
+        chain = [(plant, None)] + [("controller", g) for g in groups] + [("trajectory", None), ("planner", None)]
+        for service, group in chain if endpoint else [("router", None), *chain]:
+            proc_env = env if group is None else dict(env, CLARKE_SEGMENTS=f"{group[0]}-{group[-1]}")
+            self.procs.append(subprocess.Popen([sys.executable, "-m", "cli.main", "run", service], env=proc_env,
                                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-            self.pids[service] = self.procs[-1].pid
+            self.pids[service if group is None else f"{service} {group[0]}-{group[-1]}"] = self.procs[-1].pid
             if service == "router":
                 time.sleep(0.3)
+        self.controllers = [name for name in self.pids if name.startswith("controller")]
         conf = zenoh.Config()
         conf.insert_json5("mode", '"peer"')
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("connect/endpoints", f'["{self.endpoint}"]')
         self.session = zenoh.open(conf)
         self.stats: dict[str, dict] = {}
+        self.by_instance: dict[str, dict] = {}
         self.sub = self.session.declare_subscriber(keys.stats_pattern(robot), self._on_stats)
 
     def _on_stats(self, sample):
         msg = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
         self.stats[msg["service"]] = msg
+        self.by_instance[msg["instance"]] = msg
+
+    def controller_counts(self) -> tuple[int, int]:
+        """(commands published, measured received) summed over every controller instance."""
+        mine = [m for m in self.by_instance.values() if m["service"] == "controller"]
+        return (sum(m["published"].get("command", 0) for m in mine),
+                sum(m["received"].get("measured", 0) for m in mine))
 
     def wait_ready(self, timeout=30.0):
         """Wait until every service of the chain publishes stats."""
@@ -351,32 +364,45 @@ def _multiple(lat: dict, bare_p50: float) -> str:
     return f"{p50 / bare_p50:6.1f} x bare" if bare_p50 > 0 else ""
 
 
-def rate_1khz(segment_counts, seconds: float, progress=print) -> list[dict]:
+def _split(items, parts: int) -> list[list]:
+    """``items`` in ``parts`` contiguous groups of nearly equal size (the first ones one larger)."""
+    items = list(items)
+    size, extra = divmod(len(items), parts)
+    out, start = [], 0
+    for k in range(parts):
+        end = start + size + (k < extra)
+        out.append(items[start:end])
+        start = end
+    return [g for g in out if g]
+
+
+def rate_1khz(segment_counts, seconds: float, progress=print, controllers: int = 1) -> list[dict]:
     """The stand-in plant's chain at 1 kHz per segment count: late cycles of the periodic services,
-    commands per measurement; sustained = every periodic service under 0.1% late cycles."""
+    commands per measurement; sustained = every periodic service under 0.1% late cycles.
+    ``controllers`` > 1 splits the segments over that many controller instances."""
     rows = []
-    progress(f"== segments at 1 kHz ({seconds:.0f} s each): late cycles = started more than one period late")
+    progress(f"== segments at 1 kHz ({seconds:.0f} s each): late cycles = started more than one period late"
+             + (f"; {controllers} controller instances" if controllers > 1 else ""))
     for S in segment_counts:
-        system = _System(S, 0.001)
+        system = _System(S, 0.001, controllers=min(controllers, S))
         try:
             system.wait_ready()
             system.goto_all(S)
+            time.sleep(0.5)   # every controller instance has published stats
             base = {k: dict(v.get("detail", {})) for k, v in system.stats.items()}
-            base_pub = dict(system.stats["controller"]["published"])
-            base_rx = dict(system.stats["controller"]["received"])
+            base_commands, base_measured = system.controller_counts()
             cpu0, t0 = {name: _cpu_s(pid) for name, pid in system.pids.items()}, time.monotonic()
             time.sleep(seconds)
             wall = time.monotonic() - t0
-            row = {"segments": S, "cpu_pct": {name: 100.0 * (_cpu_s(pid) - cpu0[name]) / wall
-                                              for name, pid in system.pids.items()}}
+            row = {"segments": S, "controllers": len(system.controllers),
+                   "cpu_pct": {name: 100.0 * (_cpu_s(pid) - cpu0[name]) / wall for name, pid in system.pids.items()}}
             for service in ("trajectory", "sim-plant"):
                 d = system.stats[service]["detail"]
                 cycles = d["cycles"] - base[service].get("cycles", 0)
                 late = d["late_cycles"] - base[service].get("late_cycles", 0)
                 row[service] = {"cycles": cycles, "late": late, "late_pct": 100.0 * late / max(cycles, 1)}
             c = system.stats["controller"]
-            commands = c["published"].get("command", 0) - base_pub.get("command", 0)
-            measured = c["received"].get("measured", 0) - base_rx.get("measured", 0)
+            commands, measured = (b - a for a, b in zip((base_commands, base_measured), system.controller_counts()))
             row["controller"] = {"commands": commands, "measured": measured,
                                  "measured_to_command_p99_us": c["latency_us"].get("measured_to_command", {}).get("p99")}
             row["late_pct"] = {service: row[service]["late_pct"] for service in ("trajectory", "sim-plant")}
@@ -395,7 +421,7 @@ def rate_1khz(segment_counts, seconds: float, progress=print) -> list[dict]:
 
 
 def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, realtime_priority: int = 0,
-        only: str = "all") -> dict:
+        only: str = "all", controllers: int = 1) -> dict:
     """The sustained-rate runs per segment count: late cycles, commands per measurement, CPU.
 
     Long because it is one measurement protocol (start, warm up, measure, read counters, stop) per
@@ -452,7 +478,7 @@ def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, r
         if only == "bridge":
             return results
     if only == "1khz":
-        results["rate_1khz"] = rate_1khz(segment_counts, seconds, progress)
+        results["rate_1khz"] = rate_1khz(segment_counts, seconds, progress, controllers)
         return results
     if only in ("all", "scaling"):
         progress("== scaling at 100 Hz, bridge chain: CPU and sense -> frame per segment count, and 2 robots x 4 "
@@ -473,5 +499,5 @@ def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, r
             results["latency_100hz"][name] = lat
     finally:
         system.close()
-    results["rate_1khz"] = rate_1khz(segment_counts, seconds, progress)
+    results["rate_1khz"] = rate_1khz(segment_counts, seconds, progress, controllers)
     return results

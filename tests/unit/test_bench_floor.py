@@ -46,3 +46,11 @@ def test_a_profile_is_summarized_by_the_innermost_project_frame_and_the_innermos
     assert s["project_leaf"] == [("step (/x/common/control.py)", 60.0), ("run (/x/services/controller.py)", 30.0),
                                  ("(no project frame)", 10.0)]
     assert s["leaf"][0] == ("eig (/v/site-packages/numpy/a.py)", 60.0)
+
+
+def test_the_segments_split_into_contiguous_groups_for_several_controllers():
+    from offline.bench_net import _split
+    assert _split(range(8), 2) == [[0, 1, 2, 3], [4, 5, 6, 7]]
+    assert _split(range(5), 2) == [[0, 1, 2], [3, 4]]
+    assert _split(range(3), 3) == [[0], [1], [2]]
+    assert _split(range(1), 2) == [[0]]
