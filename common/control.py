@@ -183,10 +183,9 @@ class ClarkeController:
         non-finite result (to raise :meth:`step`'s error), go through :meth:`step`. An instance
         steps with one of the two methods; they keep their derivative memory apart.
         """
+        args = (desired_position, desired_velocity, desired_acceleration, measured_position)
         if not self._scalar_gains:
-            return tuple(self.step(np.array([desired_position], float), np.array([desired_velocity], float),
-                                   np.array([desired_acceleration], float),
-                                   np.array([measured_position], float))[0])
+            return tuple(self.step(*(np.array([a], float) for a in args))[0])
         (dr, di), (mr, mi) = desired_position, measured_position
         er, ei = dr - mr, di - mi
         if self.precompensation == "none":
@@ -205,8 +204,7 @@ class ClarkeController:
             ur, ui = ur + kd * (er - last[0]), ui + kd * (ei - last[1])
         self._last_error_one = (er, ei)
         if not (math.isfinite(ur) and math.isfinite(ui)):
-            self.step(np.array([desired_position], float), np.array([desired_velocity], float),
-                      np.array([desired_acceleration], float), np.array([measured_position], float))
+            self.step(*(np.array([a], float) for a in args))   # raises, naming the bad input
             raise ValidationError("controller output overflowed")
         return ur, ui
 

@@ -77,18 +77,23 @@ def delivery_cost(endpoint: str, rate_hz: float = 100.0, keys: int = 8, seconds:
         sub.stdin.flush()
         got = json.loads(sub.stdout.readline())
     finally:
-        for p in (sub, pub):
-            if p.poll() is None:
-                p.stdin.close()
-                try:
-                    p.wait(timeout=5)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+        finish((sub, pub))
     if not got["messages"] or not put["messages"]:
         raise RuntimeError(f"no messages delivered (put {put['messages']}, received {got['messages']})")
     return {"deliver_us": 1e6 * got["cpu_s"] / got["messages"], "put_us": 1e6 * put["cpu_s"] / put["messages"],
             "messages_per_s": got["messages"] / got["wall_s"], "sub_cpu_pct": 100.0 * got["cpu_s"] / got["wall_s"],
             "pub_cpu_pct": 100.0 * put["cpu_s"] / put["wall_s"], "keys": keys, "rate_hz": rate_hz}
+
+
+def finish(procs) -> None:
+    """End bench processes that read their orders from stdin: close it, wait 5 s, then kill."""
+    for p in procs:
+        if p.poll() is None:
+            p.stdin.close()
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
 
 
 def zenoh_counts(stats: dict) -> tuple[int, int]:

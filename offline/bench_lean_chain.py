@@ -28,7 +28,7 @@ import subprocess
 import sys
 import time
 
-from .bench_floor import start_router, stop
+from .bench_floor import finish, start_router, stop
 
 ROLES = ("trajectory", "controller", "bridge")
 
@@ -182,13 +182,7 @@ def lean_chain(segments: int = 4, sample_time_s: float = 0.01, feedback_samples:
             p.stdin.flush()
         raw = {role: json.loads(p.stdout.readline()) for role, p in procs.items()}
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.stdin.close()
-                try:
-                    p.wait(timeout=5)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+        finish(procs.values())
         if router is not None:
             stop(router)
     out = {"segments": segments, "rate_hz": 1.0 / sample_time_s, "feedback_samples": feedback_samples,

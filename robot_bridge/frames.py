@@ -48,7 +48,8 @@ from .e2e import (_COMMAND, _FEEDBACK, _HEADER, COUNTER_MODULUS, AliveCounter, A
 __all__ = [
     "FeedbackStatus", "NodeState", "CommandFrame", "FeedbackFrame", "HeartbeatFrame",
     "raw_from_position_m", "position_m_from_raw", "command_frame_count", "command_lengths", "fd_length",
-    "pack_command", "CommandPacker", "accepted_feedback_position_m", "pack_feedback", "pack_heartbeat", "decode", "check_robot_fits_protocol",
+    "pack_command", "CommandPacker", "accepted_feedback_position_m", "pack_feedback", "pack_heartbeat", "decode",
+    "check_robot_fits_protocol",
     "LSB_M", "RAW_MIN", "RAW_MAX", "POSITION_MIN_M", "POSITION_MAX_M", "JOINTS_PER_FRAME",
 ]
 

@@ -33,6 +33,7 @@ import math
 import numpy as np
 
 from common.errors import ValidationError
+from common.layout import float_decoder
 from common.robot import RobotConfig, SegmentDesign
 
 from .transmission import Transmission
@@ -51,9 +52,8 @@ class SegmentLimiter:
         self.max_modulus_m = segment.reference_distance_m * fw.phi_max_rad
         self.joint_limit_m = np.asarray(segment.distance_m) * fw.phi_max_rad
         self.rate_limit_m_s = rate_limit_factor * fw.v_max_m_s
-        # eq. (6) per joint, (a_i, b_i) with rho_i = a_i re + b_i im: plain floats, because numpy's
-        # per-call cost on 2-vectors was most of a call here (issue 12)
-        self._decoder = [(float(a), float(b)) for a, b in self.layout.decoder]
+        # eq. (6) in plain floats: numpy's per-call cost on 2-vectors was most of a call here (issue 12)
+        self._joints = float_decoder(self.layout)
         self.last_clarke: np.ndarray | None = None
         self.last_time_s: float | None = None
 
@@ -78,11 +78,11 @@ class SegmentLimiter:
             dt = max(time_s - self.last_time_s, 0.0)
             last_re, last_im = float(last[0]), float(last[1])
             d_re, d_im = re - last_re, im - last_im
-            joint_step = max(abs(a * d_re + b * d_im) for a, b in self._decoder)
+            joint_step = max(abs(x) for x in self._joints((d_re, d_im)))
             allowed = self.rate_limit_m_s * dt
             if joint_step > allowed:
                 scale = allowed / joint_step
                 re, im = last_re + d_re * scale, last_im + d_im * scale
                 hits.add("rate")
         self.last_clarke, self.last_time_s = np.array((re, im)), time_s
-        return self.last_clarke, np.array([a * re + b * im for a, b in self._decoder]), hits
+        return self.last_clarke, np.array(self._joints((re, im))), hits

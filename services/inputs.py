@@ -184,7 +184,7 @@ class SegmentInputs:
                 if not queue:   # looked at without the lock: a sample appended after this look is drained by
                     continue    # the drain its callback starts (event inputs), or by the next poll
                 if mono and mono < self._not_before[inbound.key]:
-                    if queue and not self.polled:  # delivered less than min_interval ago: wait (bounded)
+                    if not self.polled:  # delivered less than min_interval ago: wait (bounded)
                         self._hold_until(self._not_before[inbound.key])
                     continue
                 with self._lock:
