@@ -82,11 +82,13 @@ class _System:
         self.stats[msg["service"]] = msg
         self.by_instance[msg["instance"]] = msg
 
-    def controller_counts(self) -> tuple[int, int]:
-        """(commands published, measured received) summed over every controller instance."""
+    def controller_counts(self) -> tuple[int, int, int]:
+        """(commands published, measured received, measured rejected as stale) summed over every
+        controller instance."""
         mine = [m for m in self.by_instance.values() if m["service"] == "controller"]
         return (sum(m["published"].get("command", 0) for m in mine),
-                sum(m["received"].get("measured", 0) for m in mine))
+                sum(m["received"].get("measured", 0) for m in mine),
+                sum(m["rejected"].get("stale", 0) for m in mine))
 
     def wait_ready(self, timeout=30.0):
         """Wait until every service of the chain publishes stats."""
@@ -390,7 +392,8 @@ def rate_1khz(segment_counts, seconds: float, progress=print, controllers: int =
             system.goto_all(S)
             time.sleep(0.5)   # every controller instance has published stats
             base = {k: dict(v.get("detail", {})) for k, v in system.stats.items()}
-            base_commands, base_measured = system.controller_counts()
+            base_counts = system.controller_counts()
+            base_published = system.stats["sim-plant"]["published"].get("measured", 0)
             cpu0, t0 = {name: _cpu_s(pid) for name, pid in system.pids.items()}, time.monotonic()
             time.sleep(seconds)
             wall = time.monotonic() - t0
@@ -402,15 +405,21 @@ def rate_1khz(segment_counts, seconds: float, progress=print, controllers: int =
                 late = d["late_cycles"] - base[service].get("late_cycles", 0)
                 row[service] = {"cycles": cycles, "late": late, "late_pct": 100.0 * late / max(cycles, 1)}
             c = system.stats["controller"]
-            commands, measured = (b - a for a, b in zip((base_commands, base_measured), system.controller_counts()))
-            row["controller"] = {"commands": commands, "measured": measured,
+            commands, measured, stale = (b - a for a, b in zip(base_counts, system.controller_counts()))
+            published = system.stats["sim-plant"]["published"].get("measured", 0) - base_published
+            # stepped_pct: the share of the plant's measurements the controller stepped on; the rest
+            # were too old when it got to them (stale), or superseded by a newer one
+            row["controller"] = {"commands": commands, "measured": measured, "stale": stale,
+                                 "plant_measured": published,
+                                 "stepped_pct": 100.0 * commands / max(published, 1),
                                  "measured_to_command_p99_us": c["latency_us"].get("measured_to_command", {}).get("p99")}
             row["late_pct"] = {service: row[service]["late_pct"] for service in ("trajectory", "sim-plant")}
             ok = max(row["late_pct"].values()) < 0.1
             row["sustained"] = ok
             progress(f"  {S:>2} segments: trajectory late {row['trajectory']['late_pct']:.3f}% of "
                      f"{row['trajectory']['cycles']}, plant late {row['sim-plant']['late_pct']:.3f}% of "
-                     f"{row['sim-plant']['cycles']}, controller {commands} commands / {measured} measured, "
+                     f"{row['sim-plant']['cycles']}, controller stepped on {row['controller']['stepped_pct']:.1f}% "
+                     f"of {published} measured ({stale} stale), "
                      f"p99 measured->command {row['controller']['measured_to_command_p99_us'] or float('nan'):.0f} us"
                      f"  {'sustained' if ok else 'NOT sustained'}; CPU "
                      + ", ".join(f"{k} {v:.1f}" for k, v in row["cpu_pct"].items()))

@@ -129,6 +129,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
                                                joints=lambda s: robot.segments[s].n, min_interval_s=ts / 5,
                                                max_age_s=settings.measured_max_age_samples * ts)
         svc.declare_alive()
+        svc.make_realtime()  # the watchdog takes the loop's lock and the GIL (see Service.make_realtime)
         poll = min(settings.measured_timeout_s / 4, 0.05)
         while not svc.stop.wait(poll):  # the watchdog
             svc.stats.status = _status(*loop.watch(time.time_ns()))

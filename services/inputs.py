@@ -111,10 +111,12 @@ class SegmentInputs:
     just before the service acts:
 
     - ``poll=True``: :meth:`poll` drains on the caller's thread (periodic services, once per tick);
-    - otherwise the callback drains every queue of this input right away, on its own thread,
-      under a lock (callbacks of several links take turns; no thread hand-off, whose wake-up
-      costs milliseconds on a busy machine), and calls ``on_message(segment, msg, now_ns)`` for
-      every accepted message.
+    - otherwise the callback drains every queue of this input right away, under a lock, on the
+      Zenoh thread that received the sample (callbacks of several links take turns; no thread
+      hand-off, whose wake-up costs milliseconds on a busy machine), and calls
+      ``on_message(segment, msg, now_ns)`` for every accepted message. ``on_message`` must
+      therefore never wait for another Zenoh message (no ``get`` from it): it would wait for
+      the thread it runs on.
 
     With ``latest_only`` a drain takes each queue from its newest sample back to the first it
     accepts and calls ``on_message`` once for it; older samples are ``dropped:
@@ -148,9 +150,16 @@ class SegmentInputs:
             threading.Thread(target=self._held_back_loop, name=f"{service.name}-{kind}-held",
                              daemon=True).start()
         self.subscribers = []
+        # Event inputs act in the callback, on the Zenoh thread that received the sample
+        # (indirect=False): no hand-off to a Python thread of its own per subscriber. At 1 kHz x 8
+        # segments that hand-off had the controller's 16 callback threads take turns at the GIL
+        # so often that two thirds of the measurements were stale when it reached them (issue 12).
+        # Polled inputs only queue the sample: they keep Zenoh's default, a Python thread per
+        # subscriber, which measured fewer late ticks for the thread that polls them.
+        handler = self._on_sample if poll else zenoh.handlers.Callback(self._on_sample, indirect=False)
         for inbound in inbounds.values():
             inbound.polled = poll
-            self.subscribers.append(service.session.declare_subscriber(inbound.key, self._on_sample))
+            self.subscribers.append(service.session.declare_subscriber(inbound.key, handler))
 
     def __getitem__(self, segment: int) -> Inbound:
         return self.inbounds[segment]
@@ -164,13 +173,13 @@ class SegmentInputs:
                                                                        f"this service's keys"))
                 return
             payload = sample.payload.to_bytes()
+            self.service.make_realtime()  # once per thread; polled inputs' too: they take the GIL
             with self._lock:
                 if len(queue) >= self.capacity:
                     queue.popleft()
                     self.service.stats.count("dropped", f"queue_full:{self.kind}")
                 queue.append(payload)
             if not self.polled and not self.service.stop.is_set():
-                self.service.make_realtime()  # once per callback thread
                 self._drain()
         except Exception:  # a callback must never raise into Zenoh
             self.service.log_exception_limited(f"handling {self.kind}")

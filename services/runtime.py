@@ -76,7 +76,7 @@ class Service:
         self._declared: list[Any] = []
         self._polled: list[SegmentInputs] = []
         self._inputs: list[SegmentInputs] = []
-        self._rt = threading.local()
+        self._rt_threads: set[int] = set()  # native ids of the threads already made SCHED_FIFO
         self._reject_log: dict[str, tuple[float, int]] = {}
         self._started = time.monotonic()
         self._handle_signals = handle_signals
@@ -153,18 +153,29 @@ class Service:
             self.session = None
 
     def make_realtime(self) -> None:
-        """Give the calling thread SCHED_FIFO at ``realtime_priority`` (no-op when 0).
+        """Give the calling thread SCHED_FIFO at ``realtime_priority`` (no-op when 0), once per thread.
 
-        Needs root or CAP_SYS_NICE (in a container: ``cap_add: [SYS_NICE]``); without them the
-        service runs on with normal scheduling and says so once.
+        Every thread that runs this service's Python calls it: its control threads, the callbacks
+        of its inputs and queryables, the stats and watchdog loops. A thread of normal priority
+        that holds the GIL can be preempted by the real-time threads of other processes for as
+        long as they keep both cores busy, and the control thread of this process then waits for
+        the GIL as long (priority inversion; issue 12 measured it as late ticks at 1 kHz).
+
+        Threads are told apart by their native id, not by thread-local state: callbacks run on
+        Zenoh's own threads, whose Python thread state (and any ``threading.local``) lasts only
+        one call. Needs root or CAP_SYS_NICE (in a container: ``cap_add: [SYS_NICE]``); without
+        them the service runs on with normal scheduling and says so.
         """
         prio = self.settings.realtime_priority
-        if prio <= 0 or getattr(self._rt, "done", False):
+        if prio <= 0:
             return
-        self._rt.done = True
+        tid = threading.get_native_id()
+        if tid in self._rt_threads:
+            return
+        self._rt_threads.add(tid)
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-            self.log.info("thread %s runs SCHED_FIFO priority %d", threading.current_thread().name, prio)
+            self.log.info("thread %d runs SCHED_FIFO priority %d", tid, prio)
         except (OSError, AttributeError) as exc:
             self.log.warning("realtime_priority %d not granted (%s): normal scheduling", prio, exc)
 
@@ -219,7 +230,10 @@ class Service:
 
     def queryable(self, key: str, callback) -> Any:
         """Declare a queryable with ``handler``, undeclared on close."""
-        q = self.session.declare_queryable(key, callback)
+        def on_query(query) -> None:
+            self.make_realtime()
+            callback(query)
+        q = self.session.declare_queryable(key, on_query)
         self._declared.append(q)
         return q
 
@@ -267,6 +281,7 @@ class Service:
 
     def _stats_loop(self) -> None:
         period = self.settings.stats_period_s
+        self.make_realtime()  # it takes the GIL too (see make_realtime)
         while not self.stop.wait(period):
             try:
                 self._stats_pub.put(msgpack.packb(self.stats_message(), use_bin_type=True))
