@@ -111,12 +111,12 @@ class SegmentInputs:
     just before the service acts:
 
     - ``poll=True``: :meth:`poll` drains on the caller's thread (periodic services, once per tick);
-    - otherwise the callback drains every queue of this input right away, under a lock, on the
-      Zenoh thread that received the sample (callbacks of several links take turns; no thread
-      hand-off, whose wake-up costs milliseconds on a busy machine), and calls
-      ``on_message(segment, msg, now_ns)`` for every accepted message. ``on_message`` must
-      therefore never wait for another Zenoh message (no ``get`` from it): it would wait for
-      the thread it runs on.
+    - otherwise the callback drains every queue of this input right away, under a lock
+      (callbacks of several subscribers take turns; no further thread hand-off, whose wake-up
+      costs milliseconds on a busy machine), and calls ``on_message(segment, msg, now_ns)`` for
+      every accepted message. With ``on_zenoh_thread`` the callback runs on the Zenoh thread
+      that received the sample, else on Zenoh's Python thread of that subscriber; either way
+      ``on_message`` must never wait for another Zenoh message (no ``get`` from it).
 
     With ``latest_only`` a drain takes each queue from its newest sample back to the first it
     accepts and calls ``on_message`` once for it; older samples are ``dropped:
@@ -134,7 +134,7 @@ class SegmentInputs:
 
     def __init__(self, service: "Service", kind: str, inbounds: dict[int, Inbound], poll: bool,
                  on_message: Callable[[int, dict, int], None] | None = None, latest_only: bool = False,
-                 capacity: int | None = None, min_interval_s: float = 0.0):
+                 capacity: int | None = None, min_interval_s: float = 0.0, on_zenoh_thread: bool = False):
         self.service, self.kind, self.inbounds = service, kind, inbounds
         self.on_message, self.latest_only, self.polled = on_message, latest_only, poll
         self._min_interval_ns = int(min_interval_s * 1e9)
@@ -150,13 +150,11 @@ class SegmentInputs:
             threading.Thread(target=self._held_back_loop, name=f"{service.name}-{kind}-held",
                              daemon=True).start()
         self.subscribers = []
-        # Event inputs act in the callback, on the Zenoh thread that received the sample
-        # (indirect=False): no hand-off to a Python thread of its own per subscriber. At 1 kHz x 8
-        # segments that hand-off had the controller's 16 callback threads take turns at the GIL
-        # so often that two thirds of the measurements were stale when it reached them (issue 12).
-        # Polled inputs only queue the sample: they keep Zenoh's default, a Python thread per
-        # subscriber, which measured fewer late ticks for the thread that polls them.
-        handler = self._on_sample if poll else zenoh.handlers.Callback(self._on_sample, indirect=False)
+        # on_zenoh_thread (event inputs of a real-time service, see Service.subscribe_segments):
+        # the callback runs on the Zenoh thread that received the sample (indirect=False), with
+        # no hand-off to a Python thread of its own per subscriber. Otherwise Zenoh's default.
+        handler = (zenoh.handlers.Callback(self._on_sample, indirect=False) if on_zenoh_thread and not poll
+                   else self._on_sample)
         for inbound in inbounds.values():
             inbound.polled = poll
             self.subscribers.append(service.session.declare_subscriber(inbound.key, handler))

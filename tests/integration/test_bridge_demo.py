@@ -201,14 +201,18 @@ def test_no_command_frame_in_the_demo_exceeds_the_rate_limit(demo):
     _assert_rate_limited(command_frames(out / "bus.log"))
 
 
-def test_a_killed_controller_makes_the_bridge_hold_and_no_frame_exceeds_the_rate_limit(net, bus, tmp_path):
+# realtime_priority > 0 also moves the bridge's and controller's event callbacks onto Zenoh's receiving threads
+@pytest.mark.parametrize("realtime_priority", ["0", "10"], ids=["normal", "realtime"])
+def test_a_killed_controller_makes_the_bridge_hold_and_no_frame_exceeds_the_rate_limit(net, bus, tmp_path,
+                                                                                       realtime_priority):
     """kill -9 of the controller mid-motion: within command_timeout_s the bridge re-sends its last target (status holding), never jumping."""
     bus.subscribe("clarke/demo/**")
     log = tmp_path / "bus.log"
-    net.start("bridge", bus_log=str(log), command_timeout_s="0.1")
-    ctl = net.start("controller")
-    net.start("trajectory")
-    net.start("planner")
+    rt = {"realtime_priority": realtime_priority}
+    net.start("bridge", bus_log=str(log), command_timeout_s="0.1", **rt)
+    ctl = net.start("controller", **rt)
+    net.start("trajectory", **rt)
+    net.start("planner", **rt)
     wait_for(lambda: all(bus.get(k(s, "command")) for s in range(4)), 20, "commands")
     proc = net.run_cli("goto", "--bend", "0", "1.5", "0.3", "--bend", "1", "1.0", "2.0", "--bend", "2", "1.2", "-1.0",
                        "--bend", "3", "0.8", "3.0")

@@ -75,13 +75,18 @@ def goto(net, goals) -> dict:
     args = [a for s, (phi, theta) in goals.items() for a in ("--bend", str(s), str(phi), str(theta))]
     proc = net.run_cli("goto", *args, "--timeout", "5")
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    return json.loads(proc.stdout)
+    try:
+        return json.loads(proc.stdout)
+    except json.JSONDecodeError as exc:
+        raise AssertionError(f"goto printed no JSON reply ({exc}): stdout {proc.stdout!r}, stderr {proc.stderr!r}")
 
 
-def test_a_flood_on_segment_0_leaves_the_other_segments_tracking_as_before(net, bus):
+# realtime_priority > 0 also moves the controller's measured callbacks onto Zenoh's receiving threads
+@pytest.mark.parametrize("realtime_priority", ["0", "10"], ids=["normal", "realtime"])
+def test_a_flood_on_segment_0_leaves_the_other_segments_tracking_as_before(net, bus, realtime_priority):
     """13,000 valid measured/s on segment 0 during a motion: segments 1-3 track within 20% of the same motion without it."""
     for service in ("sim-plant", "controller", "trajectory", "planner"):
-        net.start(service)
+        net.start(service, realtime_priority=realtime_priority)
     for s in OTHERS:
         for kind in ("desired", "measured"):
             bus.subscribe(k(s, kind))

@@ -63,11 +63,16 @@ def test_a_goal_yields_a_desired_stream_with_the_eq17_duration_rate_and_limits(n
     assert np.abs(jv).max() <= FW.v_max_m_s and np.abs(ja).max() <= FW.a_max_m_s2
 
 
-def test_four_segments_reach_their_goals_over_zenoh_with_synchronized_goals(net, bus):
+# realtime_priority > 0 also moves event inputs onto Zenoh's receiving threads (Service.subscribe_segments)
+REALTIME = pytest.mark.parametrize("realtime_priority", ["0", "10"], ids=["normal", "realtime"])
+
+
+@REALTIME
+def test_four_segments_reach_their_goals_over_zenoh_with_synchronized_goals(net, bus, realtime_priority):
     """planner, trajectory, controller and the stand-in plant as separate processes drive four segments to their goals, synchronized."""
     bus.subscribe("clarke/demo/**")
     for service in ("sim-plant", "controller", "trajectory", "planner"):
-        net.start(service)
+        net.start(service, realtime_priority=realtime_priority)
     for service in ("sim-plant", "controller", "trajectory", "planner"):
         wait_alive(bus, service)
     wait_for(lambda: all(bus.get(k(s, "command")) for s in range(4)), 10, "commands holding the start")
@@ -137,18 +142,22 @@ def _malformed(kind):
     return out
 
 
-@pytest.mark.parametrize("service, inputs", [
-    ("trajectory", ["goal", "measured"]),
-    ("controller", ["desired", "measured"]),
-    ("sim-plant", ["command"]),
-    ("encoder", ["joints", "measured"]),
+@pytest.mark.parametrize("service, inputs, realtime_priority", [
+    ("trajectory", ["goal", "measured"], "0"),
+    ("controller", ["desired", "measured"], "0"),
+    ("controller", ["desired", "measured"], "10"),
+    ("sim-plant", ["command"], "0"),
+    ("encoder", ["joints", "measured"], "0"),
+    ("encoder", ["joints", "measured"], "10"),
 ])
-def test_malformed_payloads_are_rejected_and_counted_while_the_service_keeps_running(net, bus, service, inputs):
+def test_malformed_payloads_are_rejected_and_counted_while_the_service_keeps_running(net, bus, service, inputs,
+                                                                                      realtime_priority):
     """Random bytes, wrong types, NaN, unknown versions, stale and replayed messages on every subscribed key are rejected by reason; the service stays up."""
     bus.subscribe("clarke/demo/**")
     # The paced puts take ~1 s: the controller's own freshness rule for measured (3 samples,
     # tested elsewhere) is widened so that the older message is out of order, not stale.
-    proc = net.start(service, segments="2", encoder_n="4", measured_max_age_samples="50")
+    proc = net.start(service, segments="2", encoder_n="4", measured_max_age_samples="50",
+                     realtime_priority=realtime_priority)
     wait_alive(bus, service)
     expected: dict[str, int] = {}
 
@@ -272,10 +281,12 @@ def test_the_plain_zenoh_msgpack_example_reads_every_key(net, bus):
     assert "'velocity'" in line and "'stamp'" in line
 
 
-def test_sigint_and_sigterm_end_every_service_within_two_seconds(net, bus):
+@REALTIME
+def test_sigint_and_sigterm_end_every_service_within_two_seconds(net, bus, realtime_priority):
     """Each service exits with status 0 within 2 s of SIGINT or SIGTERM."""
     bus.subscribe("clarke/demo/**")
-    procs = {s: net.start(s) for s in ("sim-plant", "controller", "trajectory", "planner", "encoder")}
+    procs = {s: net.start(s, realtime_priority=realtime_priority)
+             for s in ("sim-plant", "controller", "trajectory", "planner", "encoder")}
     for s in procs:
         wait_alive(bus, s)
     for i, (name, proc) in enumerate(procs.items()):
