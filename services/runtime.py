@@ -207,12 +207,12 @@ class Service:
                                None if check is None else (lambda msg, s=s: check(s, msg))) for s in segments}
         # Event inputs of a real-time service act on Zenoh's receiving thread. Measured at 1 kHz x
         # 8 segments (issue 12, docs/performance.md): with SCHED_FIFO the controller keeps up, and
-        # Zenoh's hand-off to a Python thread per subscriber only costs: it stepped on 18-20k of
-        # 64k measurements with the hand-off, 63k without. Without SCHED_FIFO the controller is
-        # starved there, and the per-subscriber threads shed the load better: each appends while
-        # another drains, so a drain takes the newest of several samples and skips the rest, where
-        # direct delivery validates every sample in arrival order, each already stale (39-47k
-        # steps with the threads, 15-22k without).
+        # Zenoh's hand-off to a Python thread per subscriber only costs. With every thread FIFO
+        # the controller stepped on 42-43k of 64k measurements with the hand-off, 53-64k without.
+        # Without SCHED_FIFO the controller is starved there, and the per-subscriber threads shed
+        # the load better: each appends while another drains, so a drain takes the newest of
+        # several samples and skips the rest, where direct delivery validates every sample in
+        # arrival order, each already stale (39-47k steps with the threads, 15-22k without).
         sub = SegmentInputs(self, kind, inbounds, poll, on_message, latest_only, min_interval_s=min_interval_s,
                             on_zenoh_thread=self.settings.realtime_priority > 0)
         self._inputs.append(sub)
