@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import re
 import sys
 
@@ -17,6 +18,23 @@ from common.errors import ClarkeError
 
 def _out(line: str) -> None:
     print(line, flush=True)
+
+
+def _native_stdout_to_stderr() -> None:
+    """Keep stdout for the command's output: what native code writes to file descriptor 1 goes to stderr.
+
+    Zenoh's Rust logger writes to fd 1 (``zenoh.init_log_from_env_or``: its error lines always,
+    every line under ``RUST_LOG=debug``). Those lines would land inside the JSON of ``clarke goto``
+    or ``clarke status --json``. Python's ``sys.stdout`` moves to a duplicate of the original
+    stdout, with the same encoding and buffering, and fd 1 then points where stderr does (child
+    processes that inherit it write there too).
+    """
+    old = sys.stdout
+    old.flush()
+    keep = os.dup(1)
+    os.dup2(2, 1)
+    sys.stdout = open(keep, "w", encoding=old.encoding, errors=old.errors, closefd=True)
+    sys.stdout.reconfigure(line_buffering=old.line_buffering, write_through=old.write_through)
 
 
 def cmd_simulate(args) -> int:
@@ -579,7 +597,14 @@ def _add_tool_commands(sub) -> None:
 
 
 def main(argv=None) -> int:
-    """Run the ``clarke`` command; a ClarkeError becomes one line on stderr and exit code 2."""
+    """Run the ``clarke`` command; a ClarkeError becomes one line on stderr and exit code 2.
+
+    As the program (``argv`` None) it first keeps stdout for its own output
+    (:func:`_native_stdout_to_stderr`); called in-process with ``argv`` it leaves the caller's
+    file descriptors alone.
+    """
+    if argv is None:
+        _native_stdout_to_stderr()
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
     if extra:   # said by the subcommand's parser, with its usage, not the top-level one's

@@ -133,6 +133,17 @@ def test_status_without_a_router_says_it_cannot_reach_the_endpoint(json_flag):
     assert proc.stdout == ""
 
 
+def test_zenohs_own_log_lines_go_to_stderr_and_leave_gotos_json_whole():
+    """Zenoh's Rust logger writes to file descriptor 1: with RUST_LOG=debug goto's stdout is still one JSON reply."""
+    env = {k: v for k, v in __import__("os").environ.items() if not k.startswith("CLARKE_")}
+    proc = subprocess.run([*CLARKE, "goto", "--joints", "0", "0.001", "0", "0", "0", "0", "--project",
+                           "--timeout", "0.3", "--connect", dead_endpoint()], cwd=ROOT, capture_output=True,
+                          text=True, timeout=60, env={**env, "RUST_LOG": "debug"})
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert json.loads(proc.stdout)["ok"] is False, proc.stdout[:2000]
+    assert "DEBUG" in proc.stderr and "zenoh" in proc.stderr   # the log lines are there, on stderr
+
+
 def test_goto_refuses_joints_that_do_not_sum_to_zero():
     proc = run("goto", "--joints", "0", "0.001", "0", "0", "0", "0", "--connect", dead_endpoint(), timeout=60)
     assert proc.returncode == 2, proc.stderr
