@@ -27,12 +27,19 @@ def _native_stdout_to_stderr() -> None:
     every line under ``RUST_LOG=debug``). Those lines would land inside the JSON of ``clarke goto``
     or ``clarke status --json``. Python's ``sys.stdout`` moves to a duplicate of the original
     stdout, with the same encoding and buffering, and fd 1 then points where stderr does (child
-    processes that inherit it write there too).
+    processes that inherit it write there too). With stdout or stderr closed nothing changes.
     """
     old = sys.stdout
-    old.flush()
-    keep = os.dup(1)
-    os.dup2(2, 1)
+    try:
+        old.flush()
+        keep = os.dup(1)
+    except (OSError, ValueError, AttributeError):   # no stdout to keep
+        return
+    try:
+        os.dup2(2, 1)
+    except OSError:                                   # no stderr to point it at
+        os.close(keep)
+        return
     sys.stdout = open(keep, "w", encoding=old.encoding, errors=old.errors, closefd=True)
     sys.stdout.reconfigure(line_buffering=old.line_buffering, write_through=old.write_through)
 

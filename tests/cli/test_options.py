@@ -144,6 +144,25 @@ def test_zenohs_own_log_lines_go_to_stderr_and_leave_gotos_json_whole():
     assert "DEBUG" in proc.stderr and "zenoh" in proc.stderr   # the log lines are there, on stderr
 
 
+@pytest.mark.parametrize("closed", [">&-", "2>&-"], ids=["stdout", "stderr"])
+def test_a_service_runs_with_stdout_or_stderr_closed(closed):
+    """Keeping stdout for the output needs both descriptors; with one closed `clarke run` starts and stops as before."""
+    import os
+    import signal
+    import time
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CLARKE_")}
+    env["CLARKE_ZENOH_CONNECT"] = dead_endpoint()
+    proc = subprocess.Popen(["sh", "-c", f"exec {sys.executable} -m cli.main run router {closed}"], cwd=ROOT,
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    time.sleep(3.0)
+    assert proc.poll() is None, proc.communicate()[1][-2000:]
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0, err[-2000:]
+    assert "Traceback" not in (err or "")
+
+
 def test_goto_refuses_joints_that_do_not_sum_to_zero():
     proc = run("goto", "--joints", "0", "0.001", "0", "0", "0", "0", "--connect", dead_endpoint(), timeout=60)
     assert proc.returncode == 2, proc.stderr
