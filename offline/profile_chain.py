@@ -74,8 +74,7 @@ def main(argv=None) -> int:
     else:
         system = _System(args.segments, 1.0 / args.rate)
     try:
-        if args.plant != "bridge":
-            system.wait_ready()
+        system.wait_ready()   # returns at once for the bridge chain, which waited already
         system.goto_all(args.segments)
         time.sleep(1.0)
         procs = {}

@@ -186,7 +186,7 @@ class Service:
         inbound = Inbound(self, key, kind, segment, joints)
         handler = None if on_message is None else (lambda _s, msg, now: on_message(msg, now))
         self._inputs.append(SegmentInputs(self, kind, {segment: inbound}, False, handler,
-                                          on_zenoh_thread=self.settings.realtime_priority > 0))
+                                          on_zenoh_thread=self._event_inputs_on_zenoh_thread))
         self._declared.extend(self._inputs[-1].subscribers)
         return inbound
 
@@ -205,21 +205,28 @@ class Service:
         inbounds = {s: Inbound(self, keys.segment_key(self.robot.name, s, kind), kind, s,
                                joints(s) if joints else None, max_age_ns,
                                None if check is None else (lambda msg, s=s: check(s, msg))) for s in segments}
-        # Event inputs of a real-time service act on Zenoh's receiving thread. Measured at 1 kHz x
-        # 8 segments (issue 12, docs/performance.md): with SCHED_FIFO the controller keeps up, and
-        # Zenoh's hand-off to a Python thread per subscriber only costs. With every thread FIFO
-        # the controller stepped on 42-43k of 64k measurements with the hand-off, 53-64k without.
-        # Without SCHED_FIFO the controller is starved there, and the per-subscriber threads shed
-        # the load better: each appends while another drains, so a drain takes the newest of
-        # several samples and skips the rest, where direct delivery validates every sample in
-        # arrival order, each already stale (39-47k steps with the threads, 15-22k without).
         sub = SegmentInputs(self, kind, inbounds, poll, on_message, latest_only, min_interval_s=min_interval_s,
-                            on_zenoh_thread=self.settings.realtime_priority > 0)
+                            on_zenoh_thread=self._event_inputs_on_zenoh_thread)
         self._inputs.append(sub)
         self._declared.extend(sub.subscribers)
         if poll:
             self._polled.append(sub)
         return sub
+
+    @property
+    def _event_inputs_on_zenoh_thread(self) -> bool:
+        """Whether event inputs act on Zenoh's receiving thread: only in a real-time service.
+
+        Measured at 1 kHz x 8 segments (issue 12, docs/performance.md): with SCHED_FIFO the
+        controller keeps up, and Zenoh's hand-off to a Python thread per subscriber only costs.
+        With every thread FIFO the controller stepped on 42-43k of 64k measurements with the
+        hand-off, 53-64k without. Without SCHED_FIFO the controller is starved there, and the
+        per-subscriber threads shed the load better: each appends while another drains, so a
+        drain takes the newest of several samples and skips the rest, where direct delivery
+        validates every sample in arrival order, each already stale (39-47k steps with the
+        threads, 15-22k without).
+        """
+        return self.settings.realtime_priority > 0
 
     def poll(self) -> None:
         """Drain every polled subscription (see :class:`SegmentInputs`)."""

@@ -9,9 +9,12 @@ simulate's default segments from the robot file.
 from __future__ import annotations
 
 import json
+import os
+import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -23,9 +26,14 @@ ROOT = Path(__file__).resolve().parents[2]
 MARKUP = ("``", "`", ":func:", ":mod:", ":class:", ":meth:", ":math:", ":data:")
 
 
-def run(*args, timeout=120):
-    env = {k: v for k, v in __import__("os").environ.items() if not k.startswith("CLARKE_")}
-    return subprocess.run([*CLARKE, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=env)
+def clean_env(**extra) -> dict:
+    """The environment without the caller's CLARKE_ settings, plus ``extra``."""
+    return {**{k: v for k, v in os.environ.items() if not k.startswith("CLARKE_")}, **extra}
+
+
+def run(*args, timeout=120, **env):
+    return subprocess.run([*CLARKE, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout,
+                          env=clean_env(**env))
 
 
 def dead_endpoint() -> str:
@@ -135,10 +143,8 @@ def test_status_without_a_router_says_it_cannot_reach_the_endpoint(json_flag):
 
 def test_zenohs_own_log_lines_go_to_stderr_and_leave_gotos_json_whole():
     """Zenoh's Rust logger writes to file descriptor 1: with RUST_LOG=debug goto's stdout is still one JSON reply."""
-    env = {k: v for k, v in __import__("os").environ.items() if not k.startswith("CLARKE_")}
-    proc = subprocess.run([*CLARKE, "goto", "--joints", "0", "0.001", "0", "0", "0", "0", "--project",
-                           "--timeout", "0.3", "--connect", dead_endpoint()], cwd=ROOT, capture_output=True,
-                          text=True, timeout=60, env={**env, "RUST_LOG": "debug"})
+    proc = run("goto", "--joints", "0", "0.001", "0", "0", "0", "0", "--project", "--timeout", "0.3",
+               "--connect", dead_endpoint(), timeout=60, RUST_LOG="debug")
     assert proc.returncode == 1, proc.stderr[-2000:]
     assert json.loads(proc.stdout)["ok"] is False, proc.stdout[:2000]
     assert "DEBUG" in proc.stderr and "zenoh" in proc.stderr   # the log lines are there, on stderr
@@ -147,14 +153,9 @@ def test_zenohs_own_log_lines_go_to_stderr_and_leave_gotos_json_whole():
 @pytest.mark.parametrize("closed", [">&-", "2>&-"], ids=["stdout", "stderr"])
 def test_a_service_runs_with_stdout_or_stderr_closed(closed):
     """Keeping stdout for the output needs both descriptors; with one closed `clarke run` starts and stops as before."""
-    import os
-    import signal
-    import time
-
-    env = {k: v for k, v in os.environ.items() if not k.startswith("CLARKE_")}
-    env["CLARKE_ZENOH_CONNECT"] = dead_endpoint()
     proc = subprocess.Popen(["sh", "-c", f"exec {sys.executable} -m cli.main run router {closed}"], cwd=ROOT,
-                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                            env=clean_env(CLARKE_ZENOH_CONNECT=dead_endpoint()), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
     time.sleep(3.0)
     assert proc.poll() is None, proc.communicate()[1][-2000:]
     proc.send_signal(signal.SIGTERM)
