@@ -117,6 +117,20 @@ def stats_key(robot: str, service: str, instance: str) -> str:
     return f"{ROOT}/{_chunk('robot', robot)}/stats/{_chunk('service', service)}/{_chunk('instance', instance)}"
 
 
+def parse_stats_key(key: str) -> tuple[str, str, str]:
+    """Split ``clarke/<robot>/stats/<service>/<instance>`` into ``(robot, service, instance)``.
+
+    Exactly five chunks: a key below a stats key (``stats/<service>/<instance>/x``, or one that
+    another role's ``*/...`` put right lands under ``stats/``) is not one. Anything else raises
+    ValidationError.
+    """
+    parts = str(key).split("/")
+    if (len(parts) != 5 or parts[0] != ROOT or parts[2] != "stats"
+            or any(not p or _FORBIDDEN & set(p) for p in parts)):
+        raise ValidationError(f"not a stats key clarke/<robot>/stats/<service>/<instance>: {key!r}")
+    return parts[1], parts[3], parts[4]
+
+
 def stats_pattern(robot: str) -> str:
     """``clarke/<robot>/stats/**``: every stats key of the robot."""
     return f"{ROOT}/{_chunk('robot', robot)}/stats/**"

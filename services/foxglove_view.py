@@ -37,12 +37,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-import msgpack
-
 from common import keys, schema
 from common.errors import ClarkeError, SchemaError
 from common.kinematics import chain_shape
 from common.robot import RobotConfig
+from common.stats_identity import decode_stats
 
 
 class MissingExtra(ClarkeError, ImportError):
@@ -147,15 +146,11 @@ def decode_sample(robot: RobotConfig, key: str, payload: bytes):
 
     Returns ``("stats", map)``, ``("segment", segment, kind, msg)``, or None for a key the view
     does not draw. Raises SchemaError for a malformed payload (reason ``stats`` for a stats
-    message that is not a msgpack map) or a segment the robot does not have.
+    message that is not msgpack; ``stats_identity`` for one whose payload names another sender
+    than its key, :func:`common.stats_identity.stats_identity`) or a segment the robot does not have.
     """
     if key.startswith(f"{keys.ROOT}/{robot.name}/stats/"):
-        try:
-            stats = msgpack.unpackb(payload, raw=False)
-        except Exception as exc:  # noqa: BLE001 -- any undecodable payload
-            raise SchemaError("stats", f"stats: {exc}") from None
-        if not isinstance(stats, dict):
-            raise SchemaError("stats", "a stats message must be a map")
+        _sender, stats = decode_stats(key, payload, robot.name)   # the key's sender, the payload agrees
         return "stats", stats
     try:
         name, segment, kind = keys.parse_segment_key(key)

@@ -1,23 +1,32 @@
-"""``clarke status``: which services are alive, per segment, with their latest stats."""
+"""``clarke status``: which services are alive, per segment, with their latest stats.
+
+Who a stats message is from comes from its key, never from its payload
+(:func:`common.stats_identity.stats_identity`): a message whose payload names another service,
+instance or robot than its key, or other segments than the instance's liveliness token, is
+left out and counted in the report's ``rejected_stats`` (by reason) and ``rejected_stats_from``
+(by the sender its key names).
+"""
 
 from __future__ import annotations
 
 import threading
 import time
 
-import msgpack
 import zenoh
 
 from common import keys
 from common.config import Settings
-from common.errors import ClarkeError, ValidationError
+from common.errors import ClarkeError, SchemaError, ValidationError
 from common.robot import RobotConfig
+from common.stats_identity import StatsIdentityError, decode_stats, stats_identity
 
 from .session import instance_prefix, open_session
 
 
 #: How long ``clarke status`` waits at least for a router or peer to answer before it says it cannot reach one [s].
 CONNECT_WAIT_S = 1.0
+#: At most this many senders are named in ``rejected_stats_from``; the rest are counted as ``other``.
+MAX_REJECTED_SOURCES = 32
 
 
 class Unreachable(ClarkeError):
@@ -28,6 +37,31 @@ def _connected(session) -> bool:
     """Whether the session has a router or a peer."""
     info = session.info
     return bool(list(info.routers_zid()) or list(info.peers_zid()))
+
+
+class RejectedStats:
+    """Stats messages left out of a report: counts by reason and by sender (not thread-safe)."""
+
+    def __init__(self):
+        self.by_reason: dict[str, int] = {}
+        self.by_source: dict[str, int] = {}
+
+    def count(self, key: str, exc: Exception) -> None:
+        """Count one rejected message that arrived on ``key``.
+
+        The sender is named by the key (``<service>/<instance>``), the only part the access
+        control vouches for; a key that is not a stats key is named whole.
+        """
+        what = exc.what if isinstance(exc, StatsIdentityError) else "undecodable"
+        self.by_reason[what] = self.by_reason.get(what, 0) + 1
+        try:
+            _robot, service, instance = keys.parse_stats_key(key)
+            source = f"{service}/{instance}"
+        except ValidationError:
+            source = key[:200]
+        if source not in self.by_source and len(self.by_source) >= MAX_REJECTED_SOURCES:
+            source = "other"
+        self.by_source[source] = self.by_source.get(source, 0) + 1
 
 
 def unreachable_message(settings: Settings, waited_s: float) -> str:
@@ -51,19 +85,21 @@ def collect_status(robot: RobotConfig, settings: Settings, wait_s: float | None 
     """
     wait_s = 1.5 * settings.stats_period_s if wait_s is None else wait_s
     stats: dict[str, dict] = {}
+    rejected = RejectedStats()
     lock = threading.Lock()
+    tokens: dict[str, bool] = {}
 
     def on_stats(sample):
-        """Keep the last stats message of each instance."""
+        """Keep the last stats message of each instance, named by its key; count the others."""
+        key = str(sample.key_expr)
         try:
-            msg = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
-            if isinstance(msg, dict):
-                with lock:
-                    stats[f"{msg.get('service')}/{msg.get('instance')}"] = msg
-        except Exception:  # a foreign or broken stats message is not ours to report
-            pass
-
-    tokens: dict[str, bool] = {}
+            ident, msg = decode_stats(key, sample.payload.to_bytes(), robot.name)
+        except SchemaError as exc:   # the payload disagrees with its key, or is no stats message
+            with lock:
+                rejected.count(key, exc)
+            return
+        with lock:
+            stats[ident.name] = msg
 
     def on_token(sample):
         """Note a liveliness token appearing or going."""
@@ -87,12 +123,18 @@ def collect_status(robot: RobotConfig, settings: Settings, wait_s: float | None 
             live_sub.undeclare()
     if not connected and not any(tokens.values()):
         raise Unreachable(unreachable_message(settings, time.monotonic() - t0))
-    return build_report(robot, settings, tokens, stats)
+    return build_report(robot, settings, tokens, stats, rejected)
 
 
-def build_report(robot: RobotConfig, settings: Settings, tokens: dict[str, bool], stats: dict[str, dict]) -> dict:
+def build_report(robot: RobotConfig, settings: Settings, tokens: dict[str, bool], stats: dict[str, dict],
+                 rejected: RejectedStats | None = None) -> dict:
     """The report of :func:`collect_status` from what it gathered: the liveliness keys (present or
-    gone) and the last stats message per ``service/instance``; only ``settings.segments``."""
+    gone) and the last stats message per ``service/instance`` of its key; only ``settings.segments``.
+
+    A stats message whose ``segments`` are not those of its instance's liveliness token is left
+    out and counted in ``rejected`` (``segments_mismatch``, once per instance).
+    """
+    rejected = RejectedStats() if rejected is None else rejected
     selected = set(settings.segment_indices(len(robot.segments)))
     alive = []
     for key, present in tokens.items():
@@ -103,13 +145,22 @@ def build_report(robot: RobotConfig, settings: Settings, tokens: dict[str, bool]
     services = []
     by_segment: dict[str, list[str]] = {}
     for a in sorted(alive, key=lambda x: (x["service"], x["instance"])):
+        try:
+            token_segs = keys.expand_segments(a["segments"])
+        except ValueError:
+            token_segs = []
         st = stats.get(f"{a['service']}/{a['instance']}", {})
+        if st:
+            key = keys.stats_key(robot.name, a["service"], a["instance"])
+            try:
+                stats_identity(key, {"service": a["service"], "instance": a["instance"], **st}, robot.name,
+                               token_segs)
+            except StatsIdentityError as exc:
+                rejected.count(key, exc)
+                st = {}
         segs = st.get("segments")
         if segs is None:
-            try:
-                segs = keys.expand_segments(a["segments"])
-            except ValueError:
-                segs = []
+            segs = token_segs
         if segs and not selected & set(segs):
             continue    # serves only segments not asked for
         services.append({**a, "status": st.get("status", "no stats yet"), "stats": st})
@@ -118,7 +169,8 @@ def build_report(robot: RobotConfig, settings: Settings, tokens: dict[str, bool]
                 by_segment.setdefault(str(s), []).append(a["service"])
     return {"robot": robot.name, "connect": list(settings.zenoh_connect), "segments": sorted(selected),
             "all_segments": len(selected) == len(robot.segments), "services": services, "by_segment": by_segment,
-            "stamp": time.time_ns()}
+            "rejected_stats": dict(sorted(rejected.by_reason.items())),
+            "rejected_stats_from": dict(sorted(rejected.by_source.items())), "stamp": time.time_ns()}
 
 
 class LiveWatch:
@@ -233,6 +285,10 @@ def format_status(report: dict) -> str:
             lines.append(f"      latency: {_latencies(st.get('latency_us', {}))}")
             lines.append(f"      rejected: {_counts(st.get('rejected'))}   dropped: {_counts(st.get('dropped'))}")
         lines += _drive_lines(st.get("detail", {}).get("canopen"))
+    if report.get("rejected_stats"):
+        n = sum(report["rejected_stats"].values())
+        lines.append(f"stats rejected (the sender is the key's, not the payload's): {n} message{'' if n == 1 else 's'}"
+                     f" ({_counts(report['rejected_stats'])}) from {_counts(report.get('rejected_stats_from'))}")
     if report["by_segment"]:
         lines.append("per segment:")
         lines += [f"  {s}: {', '.join(sorted(v))}" for s, v in sorted(report["by_segment"].items(), key=lambda x: int(x[0]))]
