@@ -444,7 +444,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
         sim_bus = None
         try:
             if settings.bus_log:
-                bus.log_to(settings.bus_log)
+                bus.log_to(settings.bus_log, svc.stats, svc.make_realtime)
             if settings.can_interface == "virtual":
                 sim_bus = open_bus("virtual", settings.can_channel, fd=settings.can_fd,
                                    filters=acceptance_filter((Kind.COMMAND,), robot_id))

@@ -172,7 +172,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
         threads, sim, sim_bus = [], None, None
         try:
             if settings.bus_log:
-                bus.log_to(settings.bus_log)
+                bus.log_to(settings.bus_log, svc.stats, svc.make_realtime)
             if settings.can_interface == "virtual":
                 from .drive_sim import SimulatedDrives
                 from .drive_sim_service import serve_faults as serve_drive_faults

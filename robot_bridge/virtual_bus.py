@@ -129,7 +129,7 @@ class InProcessBus(CanBus):
                 else:  # a python-can VirtualBus's queue.Queue
                     peer.put(self._message(frame, stamp, is_rx=True), block=True, timeout=timeout)
             if self._candump.active:
-                self._candump.write(self._message(frame, stamp, is_rx=False))
+                self._candump.write_frame(frame, stamp, False)
 
     def _message(self, frame: Frame, stamp: float, is_rx: bool) -> can.Message:
         return can.Message(timestamp=stamp, arbitration_id=frame.arbitration_id, data=frame.data,
@@ -157,13 +157,14 @@ class InProcessBus(CanBus):
             got = [queue.popleft() for _ in range(n)]
         if got and self._candump.active:
             for frame, stamp in got:
-                self._candump.write(self._message(frame, stamp, is_rx=True))
+                self._candump.write_frame(frame, stamp, True)
         return got
 
     # ------------------------------------------------------------ log, close
-    def log_to(self, path: str) -> None:
-        """Mirror every frame sent and received to a candump-format log (python-can's writer)."""
-        self._candump.open(path)
+    def log_to(self, path: str, stats=None, thread_init=None) -> None:
+        """Mirror every frame sent and received to a candump-format log (:class:`~robot_bridge.bus.CandumpLog`:
+        queued here, written on its own thread; a write error degrades the log, never the bus)."""
+        self._candump.open(path, stats, thread_init)
 
     def _check_open(self) -> None:
         if not self._open:

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import logging
 
+from .observation_writer import GuardedStreamHandler
+
 BASE = "%(asctime)s %(levelname)s %(name)s"
 
 
@@ -30,6 +32,6 @@ class FieldsFormatter(logging.Formatter):
 
 def configure(level: int) -> None:
     """Log to stderr at ``level`` with :class:`FieldsFormatter` (the root logger's one handler)."""
-    handler = logging.StreamHandler()
+    handler = GuardedStreamHandler()   # a failing stderr degrades the log, never the service (observation_writer)
     handler.setFormatter(FieldsFormatter())
     logging.basicConfig(level=level, handlers=[handler], force=True)

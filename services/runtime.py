@@ -48,6 +48,7 @@ from common.robot import RobotConfig
 from common.security import role_of
 
 from .inputs import MAX_LOST_GAP, PUBLISH_QOS, Inbound, Outbound, SegmentInputs
+from .observation_writer import attach_stats
 from .session import instance_id, instance_prefix, open_session, zenoh_config
 from .stats import Stats
 
@@ -70,6 +71,7 @@ class Service:
         self.log = logging.LoggerAdapter(log, {"robot": robot.name, "service": name,
                                                "segments": keys.compact_segments(segments)})
         self.stats = Stats()
+        attach_stats(self.stats)   # the service log (stderr) reports its write errors here too
         self.stop = threading.Event()
         self.max_age_ns = int(settings.max_age_s * 1e9)
         self.max_future_ns = int(settings.max_future_s * 1e9)
