@@ -11,7 +11,9 @@ Optional for the control loop: it only subscribes. Samples wait in a bounded rin
 drain on the main thread empties every 20 ms. When the viewer is slow, the ring drops the
 oldest samples (the publishers never wait for it: Zenoh drops to a congested subscriber) and
 the gaps are counted from the sequence numbers as ``dropped`` ``lost:<kind>``. Each sample is
-validated as the services do; a malformed one is counted in ``rejected`` and skipped.
+validated as the services do; a malformed one is counted in ``rejected`` and skipped; a stats
+message whose payload names another sender than its key is one of them (``stats_identity``,
+:mod:`common.stats_identity`).
 """
 
 from __future__ import annotations
