@@ -4,8 +4,11 @@ Inputs are looked up by exact key in the Zenoh callback and queued per key (boun
 (:class:`SegmentInputs`); they are validated when taken from the queue, just before the service
 acts on them (:class:`Inbound`: schema, then the time and sequence rules of
 :mod:`common.admission`), and every sample is counted once: accepted, rejected by reason, or
-dropped by reason (:class:`services.stats.Stats`). A bad message never reaches the service's
-logic and never raises out of a callback. :class:`Outbound` publishes with the quality of
+dropped by reason (:class:`services.stats.Stats`). Per input kind, ``Stats.inputs`` counts the
+same samples by outcome, with the ones that never arrived, inferred from sequence gaps net of
+every sample that did arrive (:class:`common.admission.Admission`); for one publisher per key:
+sent = received + rejected + superseded + queue_full + lost, exactly. A bad message never
+reaches the service's logic and never raises out of a callback. :class:`Outbound` publishes with the quality of
 service of its kind (:data:`PUBLISH_QOS`).
 
 The ``service`` these classes take is a :class:`services.runtime.Service` or anything with its
@@ -51,16 +54,22 @@ class Inbound:
         self.latest: dict | None = None
         self.latest_rx_ns = 0
         self.last_reason: str | None = None  # why the last sample was rejected (None: accepted)
+        self.rejected_seq: int | None = None  # the seq of the last rejected sample (None: unreadable)
         self.admission = admission.Admission()  # the last accepted seq and stamp
 
-    def accept(self, payload: bytes, now_ns: int | None = None, skipped: int = 0) -> dict | None:
+    def accept(self, payload: bytes, now_ns: int | None = None, skipped: int = 0, defer: bool = False) -> dict | None:
         """Validate ``payload``; on success store it as :attr:`latest` and return it (else None, counted).
 
-        ``skipped``: samples of this key the caller dropped unseen since the last call; a
-        sequence gap that they explain is not counted as ``lost``.
+        ``skipped``: samples of this key older than this one that the caller dropped unseen
+        since the last call (superseded); a sequence gap that they explain is not counted as
+        ``lost``, nor one explained by the samples rejected or dropped before (:meth:`noted`).
+        A rejected sample is noted at once, or with ``defer`` left to the caller
+        (:attr:`rejected_seq`, then :meth:`noted`): a drain that looks at a batch newest first
+        notes the rejected samples newer than the one it accepts after that one.
         """
         now = time.time_ns() if now_ns is None else now_ns
         svc = self.service
+        seq = None
         try:
             msg = schema.decode(self.kind, payload, joints=self.joints)
             stamp, seq = msg["stamp"], msg["seq"]
@@ -75,18 +84,28 @@ class Inbound:
             if verdict.event is not None:
                 svc.stats.count("events", f"{self.kind}_{verdict.event}")
             if verdict.lost:
-                svc.stats.count("dropped", f"lost:{self.kind}", verdict.lost)
-            self.admission.commit(seq, stamp)
+                svc.stats.count_input(self.kind, "lost", "dropped", f"lost:{self.kind}", verdict.lost)
+            self.admission.commit(seq, stamp, verdict.lost)
             self.latest, self.latest_rx_ns = msg, now
         except SchemaError as exc:
             self.last_reason = exc.reason
             svc.reject(self.key, exc)
+            svc.stats.count_input(self.kind, "rejected")
+            self.rejected_seq = seq if isinstance(seq, int) else None
+            if not defer:
+                self.noted(self.rejected_seq)
             return None
         self.last_reason = None
-        svc.stats.count("received", self.kind)
+        svc.stats.count_input(self.kind, "received", "received", self.kind)
         # Polled inputs wait for their reader's tick: what is measured then is their age at use.
         svc.stats.latency(f"{self.kind}_age" if self.polled else self.kind, (now - stamp) * 1e-9)
         return msg
+
+    def noted(self, seq: int | None = None, n: int = 1) -> None:
+        """``n`` samples of this key arrived and were not accepted (``seq`` None: unknown): the
+        next gap does not count them as lost; one that a gap counted already is taken back."""
+        if self.admission.note(seq, n):
+            self.service.stats.count_input(self.kind, "lost", "dropped", f"lost:{self.kind}", -1)
 
     def age_s(self, now_ns: int | None = None) -> float:
         """Seconds since the last accepted message was received (inf if none)."""
@@ -141,6 +160,7 @@ class SegmentInputs:
         self._not_before = {ib.key: 0 for ib in inbounds.values()}
         self.capacity = capacity or (self.POLL_CAPACITY if poll else self.EVENT_CAPACITY)
         self._queues = {ib.key: deque() for ib in inbounds.values()}
+        self._dropped_unseen = {ib.key: 0 for ib in inbounds.values()}   # dropped from a full queue (under _lock)
         self._order = [(ib.segment, ib, self._queues[ib.key]) for ib in inbounds.values()]
         self._lock = threading.Lock()        # the queues
         self._drain_lock = threading.Lock()  # one drain at a time: validation state and on_message
@@ -169,13 +189,15 @@ class SegmentInputs:
             if queue is None:
                 self.service.reject(key, SchemaError("unexpected_key", f"{self.kind} on {key!r}: not one of "
                                                                        f"this service's keys"))
+                self.service.stats.count_input(self.kind, "rejected")
                 return
             payload = sample.payload.to_bytes()
             self.service.make_realtime()  # once per thread; polled inputs' too: they take the GIL
             with self._lock:
                 if len(queue) >= self.capacity:
                     queue.popleft()
-                    self.service.stats.count("dropped", f"queue_full:{self.kind}")
+                    self._dropped_unseen[key] += 1   # noted when the queue is drained
+                    self.service.stats.count_input(self.kind, "queue_full", "dropped", f"queue_full:{self.kind}")
                 queue.append(payload)
             if not self.polled and not self.service.stop.is_set():
                 self._drain()
@@ -199,22 +221,33 @@ class SegmentInputs:
                         continue
                     items = list(queue)
                     queue.clear()
+                    dropped, self._dropped_unseen[inbound.key] = self._dropped_unseen[inbound.key], 0
+                if dropped:   # older than every item of the batch
+                    inbound.noted(None, dropped)
                 count += len(items)
                 now = time.time_ns()
                 if self.latest_only:
+                    newer = []   # seqs of the rejected samples newer than the one accepted
                     for i in range(len(items) - 1, -1, -1):
-                        msg = self._accept(inbound, items[i], now, skipped=i)
+                        msg = self._accept(inbound, items[i], now, skipped=i, defer=True)
                         if msg is None and inbound.last_reason == "stale":
+                            newer.append(inbound.rejected_seq)
                             msg = None  # everything older is staler: not looked at
                         elif msg is None:
+                            newer.append(inbound.rejected_seq)
                             continue
                         if i:
-                            self.service.stats.count("dropped", f"superseded:{self.kind}", i)
+                            self.service.stats.count_input(self.kind, "superseded", "dropped",
+                                                           f"superseded:{self.kind}", i)
+                            if msg is None:
+                                inbound.noted(None, i)
                         if msg is not None:
                             if mono:
                                 self._not_before[inbound.key] = mono + self._min_interval_ns
                             self._deliver(segment, msg, now)
                         break
+                    for seq in reversed(newer):   # oldest first, after the accepted one
+                        inbound.noted(seq)
                     continue
                 for payload in items:
                     msg = self._accept(inbound, payload, now)
@@ -248,12 +281,16 @@ class SegmentInputs:
             except Exception:  # never let the timer die
                 self.service.log_exception_limited(f"draining held-back {self.kind}")
 
-    def _accept(self, inbound: Inbound, payload: bytes, now: int, skipped: int = 0) -> dict | None:
+    def _accept(self, inbound: Inbound, payload: bytes, now: int, skipped: int = 0,
+                defer: bool = False) -> dict | None:
         try:
-            return inbound.accept(payload, now, skipped)
+            return inbound.accept(payload, now, skipped, defer)
         except Exception:  # validation raises nothing but SchemaError (handled); belt and braces
             self.service.log_exception_limited(f"validating {self.kind}")
-            self.service.stats.count("rejected", "internal")
+            self.service.stats.count_input(self.kind, "rejected", "rejected", "internal")
+            inbound.last_reason, inbound.rejected_seq = "internal", None
+            if not defer:
+                inbound.noted(None)
             return None
 
     def _deliver(self, segment: int, msg: dict, now: int) -> None:

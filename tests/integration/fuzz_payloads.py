@@ -4,6 +4,11 @@ Each payload is built from a valid message of its kind by one of a few strategie
 bytes, random msgpack values, one field deleted or replaced (wrong type, NaN/inf, huge or
 negative integers, bools, wrong lengths), bit flips in the encoded bytes, stamps outside the
 time window, unknown extra fields, wrong versions, and valid messages. Deterministic for a seed.
+
+Every payload of a stream (one key) takes that stream's next seq, hostile or not, as a
+publisher's every message does: a receiver that counts what arrived exactly once infers no
+loss from the seq gaps (issue 26). :attr:`Fuzzer.seq_kept` says whether the payload still
+carries that seq where it can be read; :meth:`Fuzzer.take_back` returns a seq that was not sent.
 """
 
 from __future__ import annotations
@@ -41,19 +46,37 @@ def random_value(rng: random.Random, depth: int = 0):
 
 
 class Fuzzer:
-    """``next(kind, joints)`` -> one payload; keeps its own seq/stamp for the valid ones."""
+    """``next(kind, joints, stream)`` -> one payload; keeps a seq per stream (key) and the stamps."""
 
     def __init__(self, seed: int):
         self.rng = random.Random(seed)
-        self.seq = 0
+        self.seqs: dict[str, int] = {}
+        self.seq = 0               # the seq of the latest payload
+        self.seq_kept = True       # whether it carries that seq, if it decodes at all
+        self._stream: str | None = None
 
-    def _good(self, kind: str, joints: int) -> dict:
-        self.seq += 1
+    def _good(self, kind: str, joints: int, stream: str | None) -> dict:
+        self.seq = self.seqs[stream] = self.seqs.get(stream, 0) + 1
+        self._stream = stream
         return {"v": 1, "seq": self.seq, "stamp": time.time_ns(), **valid_fields(kind, joints)}
 
-    def next(self, kind: str, joints: int) -> bytes:
+    def take_back(self) -> None:
+        """The latest payload was not sent: its stream's next payload takes its seq again."""
+        self.seqs[self._stream] -= 1
+
+    def next(self, kind: str, joints: int, stream: str | None = None) -> bytes:
+        """One payload of ``kind``, the next seq of ``stream`` (None: one stream for all calls)."""
+        payload = self._next(kind, joints, stream)
+        try:
+            decoded = msgpack.unpackb(payload, strict_map_key=False)
+            self.seq_kept = not isinstance(decoded, dict) or "seq" not in decoded or decoded["seq"] == self.seq
+        except Exception:
+            self.seq_kept = True     # unreadable: no seq to mislead a receiver
+        return payload
+
+    def _next(self, kind: str, joints: int, stream: str | None) -> bytes:
         rng = self.rng
-        good = self._good(kind, joints)
+        good = self._good(kind, joints, stream)
         strategy = rng.randrange(9)
         if strategy == 0:
             return rng.randbytes(rng.randint(0, 80))
