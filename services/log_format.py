@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 
+from . import log_limit
 from .observation_writer import GuardedStreamHandler
 
 BASE = "%(asctime)s %(levelname)s %(name)s"
@@ -30,8 +31,13 @@ class FieldsFormatter(logging.Formatter):
         return super().format(record)
 
 
-def configure(level: int) -> None:
-    """Log to stderr at ``level`` with :class:`FieldsFormatter` (the root logger's one handler)."""
+def configure(level: int, interval_s: float = log_limit.DEFAULT_INTERVAL_S) -> None:
+    """Log to stderr at ``level`` with :class:`FieldsFormatter` (the root logger's one handler).
+
+    Every line is rate-limited per kind (:mod:`services.log_limit`): the first, then at most one
+    line with a count per ``interval_s`` [s].
+    """
     handler = GuardedStreamHandler()   # a failing stderr degrades the log, never the service (observation_writer)
     handler.setFormatter(FieldsFormatter())
+    log_limit.install(handler, interval_s)
     logging.basicConfig(level=level, handlers=[handler], force=True)

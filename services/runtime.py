@@ -47,6 +47,7 @@ from common.errors import SchemaError
 from common.robot import RobotConfig
 from common.security import role_of
 
+from . import log_limit
 from .inputs import MAX_LOST_GAP, PUBLISH_QOS, Inbound, Outbound, SegmentInputs
 from .observation_writer import attach_stats
 from .session import instance_id, instance_prefix, open_session, zenoh_config
@@ -302,6 +303,8 @@ class Service:
         period = self.settings.stats_period_s
         self.make_realtime()  # it takes the GIL too (see make_realtime)
         while not self.stop.wait(period):
+            # the rate limit's due summaries; the lines it held back so far (services/log_limit.py)
+            self.stats.detail["log_suppressed"] = log_limit.flush_due()
             try:
                 self._stats_pub.put(msgpack.packb(self.stats_message(), use_bin_type=True))
                 self._stats_seq += 1
