@@ -128,9 +128,9 @@ def attacked(tmp_path_factory):
             found["status_messages"] = [m for t, lt, m in client.messages if t == "/status" and lt >= t_forging]
         expected = sum(n for role, sent in found["sent"].items() for key, n in sent.items() if _allowed(role, key))
         found["expected_viewer"] = expected
-        found["viewer_after"] = wait_for(
-            lambda: (r := _viewer_rejected(settings)).get("stats_identity", 0) >= expected and r, 20,
-            "the viewer's count of the forgeries")
+        deadline = time.monotonic() + 20     # until the viewer's stats have counted them all (tested below)
+        while _viewer_rejected(settings).get("stats_identity", 0) < expected and time.monotonic() < deadline:
+            time.sleep(0.2)
         time.sleep(0.6)
         found["viewer_final"] = _viewer_rejected(settings)
         found["after"] = status_json()
