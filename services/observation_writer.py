@@ -44,6 +44,7 @@ log = logging.getLogger("clarke.observation")
 _process_stats: "weakref.WeakSet" = weakref.WeakSet()   # the Stats of this process's services
 _process_guards: list["WriteGuard"] = []                 # writers of the whole process (the service log)
 _registry_lock = threading.Lock()
+_os_write = os.write        # the one system call of the writers (a test replaces it to cut a write short)
 
 
 def attach_stats(stats) -> None:
@@ -79,7 +80,7 @@ def write_all(fd: int, data: bytes) -> int:
     with memoryview(data) as view:      # released on every exit: a bytearray stays resizable
         while done < size:
             try:
-                n = os.write(fd, view[done:])
+                n = _os_write(fd, view[done:])
             except OSError as exc:
                 exc.written = done
                 raise
@@ -151,6 +152,10 @@ class WriteGuard:
         """Whether to try a write now: always when healthy, once the back-off has passed when degraded."""
         return not self.degraded or self._clock() >= self._retry_at
 
+    def retry_in(self) -> float:
+        """Seconds until the next try is due (0 when healthy or due now)."""
+        return max(0.0, self._retry_at - self._clock()) if self.degraded else 0.0
+
     def drop(self, n: int = 1) -> None:
         """Count ``n`` items lost (not written, or not tried during the back-off)."""
         if n <= 0:
@@ -217,15 +222,22 @@ class GuardedStreamHandler(logging.StreamHandler):
     the writer ``service_log`` degrades (:class:`WriteGuard`; every Stats given to
     :func:`attach_stats` shows ``log_degraded:service_log``), lines during the back-off are
     dropped without a system call, and the first line written again is preceded by one line
-    that gives the count. A line cut short by the failure is ended before the next one.
+    that gives the count. A line cut short by the failure is ended before the next one. A
+    service that logs nothing more still gets its status back: while degraded, the thread
+    ``service-log-retry`` (``retry_thread``) writes that line at each retry of the back-off.
     """
 
     def __init__(self, stream=None, first_backoff_s: float = BACKOFF_FIRST_S, max_backoff_s: float = BACKOFF_MAX_S,
-                 clock=time.monotonic):
+                 clock=time.monotonic, register: bool = True, retry_thread: bool = True):
+        """``register``: this is the process's service log (the Stats of :func:`attach_stats` see it)."""
         super().__init__(stream)
         self.guard = WriteGuard("service_log", unit="lines", first_backoff_s=first_backoff_s,
                                 max_backoff_s=max_backoff_s, clock=clock)
         self._cut = False   # the last line went out only in part
+        self._retry_thread = retry_thread
+        self._retrying: threading.Thread | None = None
+        if not register:
+            return
         with _registry_lock:
             _process_guards[:] = [g for g in _process_guards if g.which != "service_log"] + [self.guard]
             sinks = list(_process_stats)
@@ -243,7 +255,7 @@ class GuardedStreamHandler(logging.StreamHandler):
             logging.Handler.handleError(self, record)
             return
         if self.guard.degraded:
-            text = self._resumed_line(record) + text
+            text = self._resumed_line() + text
         try:
             self._write(text)
         except WRITE_ERRORS:
@@ -256,10 +268,35 @@ class GuardedStreamHandler(logging.StreamHandler):
         exc = sys.exc_info()[1]
         if isinstance(exc, WRITE_ERRORS):
             self.guard.failed(exc, lost=1)
+            self._start_retrying()
             return
         super().handleError(record)
 
-    def _resumed_line(self, record: logging.LogRecord) -> str:
+    def _start_retrying(self) -> None:
+        if self._retry_thread and (self._retrying is None or not self._retrying.is_alive()):
+            self._retrying = threading.Thread(target=self._retry_loop, name="service-log-retry", daemon=True)
+            self._retrying.start()
+
+    def _retry_loop(self) -> None:
+        """While degraded: at each due retry, write the line with the count (ends when it goes out)."""
+        while self.guard.degraded:
+            time.sleep(min(max(self.guard.retry_in(), 0.05), self.guard._max))
+            self.acquire()
+            try:
+                if not self.guard.degraded:
+                    return
+                if not self.guard.due():
+                    continue
+                try:
+                    self._write(self._resumed_line())
+                except WRITE_ERRORS as exc:
+                    self.guard.failed(exc)
+                    continue
+                self.guard.succeeded()
+            finally:
+                self.release()
+
+    def _resumed_line(self) -> str:
         note = logging.LogRecord(log.name, logging.WARNING, __file__, 0,
                                  "service_log: %d lines dropped after %s (stderr could not be written); writing again",
                                  (self.guard.dropped_while, self.guard.reason), None)
