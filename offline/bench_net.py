@@ -20,10 +20,11 @@ import subprocess
 import sys
 import time
 
-import msgpack
 import zenoh
 
 from common import keys
+from common.errors import SchemaError
+from common.stats_identity import decode_stats
 
 from .bench_floor import account, delivery_cost, start_router, stop, zenoh_counts
 from .bench_lean_chain import describe as describe_lean
@@ -78,9 +79,13 @@ class _System:
         self.sub = self.session.declare_subscriber(keys.stats_pattern(robot), self._on_stats)
 
     def _on_stats(self, sample):
-        msg = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
-        self.stats[msg["service"]] = msg
-        self.by_instance[msg["instance"]] = msg
+        """Keep each instance's last stats, named by its key (common/stats_identity.py), never its payload."""
+        try:
+            who, msg = decode_stats(str(sample.key_expr), sample.payload.to_bytes())
+        except SchemaError:
+            return
+        self.stats[who.service] = msg
+        self.by_instance[who.instance] = msg
 
     def controller_counts(self) -> tuple[int, int, int]:
         """(commands published, measured received, measured rejected as stale) summed over every
