@@ -10,9 +10,9 @@ import argparse
 import json
 import logging
 import os
-import re
 import sys
 
+from cli.options import _deprecated_alias, _plain_help, _subparsers, _unrecognized, check_options
 from common.errors import ClarkeError
 
 
@@ -355,84 +355,6 @@ def cmd_certs(args) -> int:
     return 0
 
 
-class _DeprecatedAlias(argparse.Action):
-    """An old spelling of an option, kept for one release: it sets the new option's value and
-    prints one deprecation line on stderr."""
-
-    def __init__(self, option_strings, dest, new: str = "", later: str = "", **kwargs):
-        super().__init__(option_strings, dest, **kwargs)
-        self.new, self.later = new, later
-
-    def __call__(self, parser, namespace, values, option_string=None):
-        warned = getattr(namespace, "_deprecation_warned", set())
-        if option_string not in warned:
-            print(f"{parser.prog}: warning: {option_string} {self.metavar} is deprecated and goes in the next "
-                  f"release: use {self.new} {self.metavar} ({self.later})", file=sys.stderr, flush=True)
-            setattr(namespace, "_deprecation_warned", warned | {option_string})
-        setattr(namespace, self.dest, values)
-
-
-def _deprecated_alias(parser: argparse.ArgumentParser, old: str, dest: str, new: str, metavar: str,
-                      later: str, type=None) -> None:
-    """Add ``old`` as a deprecated spelling of the option ``new`` (stored in ``dest``)."""
-    parser.add_argument(old, dest=dest, action=_DeprecatedAlias, new=new, later=later, metavar=metavar, type=type,
-                        default=argparse.SUPPRESS, help=f"deprecated spelling of {new}")
-
-
-_ROLE = re.compile(r":[a-z]+:`~?([^`<]*?)(?:\s*<[^>]*>)?`")
-
-
-def _plain(text: str | None) -> str | None:
-    """Help text without reStructuredText markup: roles (:func:`x`), ``literals``, `x`, escapes."""
-    if not text:
-        return text
-    text = _ROLE.sub(lambda m: m.group(1), text)
-    return text.replace("``", "").replace("`", "").replace("\\\\", "\\")
-
-
-def _plain_help(parser: argparse.ArgumentParser) -> None:
-    """Every help text, description and subcommand description of ``parser`` as plain text; a
-    subcommand without a description gets the first paragraph of its ``cmd_*`` docstring."""
-    parser.description = _plain(parser.description)
-    for action in parser._actions:
-        action.help = _plain(action.help) if action.help != argparse.SUPPRESS else action.help
-        if isinstance(action, argparse._SubParsersAction):
-            for choice in action._choices_actions:
-                choice.help = _plain(choice.help)
-            for sub in action.choices.values():
-                func = sub.get_default("func")
-                if sub.description is None and func is not None and func.__doc__:
-                    sub.description = func.__doc__.strip().split("\n\n")[0]
-                _plain_help(sub)
-
-
-#: Why an option is not one of a subcommand's, where that is worth saying.
-_NOT_HERE = {("demo", "--segments"): "the demo runs every segment of its robot file; for fewer, give a robot "
-                                     "file with fewer [[segments]] as --robot-file FILE"}
-
-
-def _unrecognized(parser: argparse.ArgumentParser, command: str, extra: list[str]) -> str:
-    """The error for arguments subcommand ``command`` does not know, naming where they belong."""
-    line = "unrecognized arguments: " + " ".join(extra)
-    for word in (w.split("=", 1)[0] for w in extra if w.startswith("--")):
-        if (command, word) in _NOT_HERE:
-            line += f"; {word}: {_NOT_HERE[command, word]}"
-            continue
-        owners = [name for name, sub in _subparsers(parser).items()
-                  if name != command and word in sub._option_string_actions]
-        if owners:
-            line += f"; {word} is an option of clarke {', '.join(owners)}"
-    return line
-
-
-def _subparsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
-    """The parser of each subcommand, by name."""
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            return dict(action.choices)
-    return {}
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The ``clarke`` argument parser: one subcommand per ``cmd_*`` function."""
     p = argparse.ArgumentParser(prog="clarke", description="The clarke command: continuum-robot control in Clarke "
@@ -476,8 +398,9 @@ def _add_offline_commands(sub) -> None:
     s.add_argument("--can-interface", choices=("virtual", "socketcan"), default="virtual",
                    help="virtual: simulated bus inside the bridge; socketcan: actuator-sim process on --can-channel")
     s.add_argument("--can-channel", default="vcan0")
-    s.add_argument("--bus-protocol", dest="bus_protocol", choices=("clarke", "canopen"), default="clarke",
-                   help="clarke: the project's frames; canopen: CiA 402 drives (simulated; docs/canopen.md)")
+    s.add_argument("--bus-protocol", dest="bus_protocol", choices=("clarke", "canopen"), default=None,
+                   help="clarke: the project's frames; canopen: CiA 402 drives (simulated; docs/canopen.md); "
+                        "default CLARKE_BUS_PROTOCOL, else the robot file's [services] bus_protocol, else clarke")
     s.add_argument("--hosts", type=int, choices=(1, 3), default=1,
                    help="1: every process on loopback; 3: robot, ops and view hosts as network namespaces (root)")
     s.add_argument("--security", choices=("off", "on"), default="off",
@@ -622,6 +545,7 @@ def main(argv=None) -> int:
 
     configure(logging.DEBUG if args.verbose else logging.WARNING)
     try:
+        check_options(args.command, args)     # every numeric option in its range, before anything starts
         return args.func(args)
     except ClarkeError as exc:
         # One line, whatever the message holds (a process's log tail, a parser's context).

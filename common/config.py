@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ConfigError
+from .limits import MAX_SEED
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
 ZENOH_MODES = ("peer", "client", "router")
@@ -169,7 +170,7 @@ FLOAT_RANGES = {
     "viewer_scene_rate_hz": (0.0, 1000.0, True),
 }
 #: Ranges ``(low, high)`` of the integer settings (``None``: unbounded).
-INT_RANGES = {"planner_seed": (0, None), "plant_seed": (0, None), "encoder_n": (3, 256),
+INT_RANGES = {"planner_seed": (0, MAX_SEED), "plant_seed": (0, MAX_SEED), "encoder_n": (3, 256),
               "can_robot_id": (-1, 255), "realtime_priority": (0, 99),
               "viewer_port": (0, 65535)}
 #: Settings that take one of a few words.
@@ -284,9 +285,11 @@ def _convert(name: str, value: Any, label: str):
 
 
 def _interval(low, high, low_excluded: bool) -> str:
+    def show(x):
+        return str(x) if isinstance(x, int) else f"{x:g}"
     if high is None:
-        return f"{'>' if low_excluded else '>='} {low:g}"
-    return f"in {'(' if low_excluded else '['}{low:g}, {high:g}]"
+        return f"{'>' if low_excluded else '>='} {show(low)}"
+    return f"in {'(' if low_excluded else '['}{show(low)}, {show(high)}]"
 
 
 def _check(s: Settings, label=None) -> Settings:
@@ -455,8 +458,6 @@ def load_settings(cli: dict[str, Any] | None = None, environ=None) -> tuple[Sett
 
 
 def _load(cli, environ) -> tuple[Settings, dict, _Labels]:
-    import tomllib
-
     cli = {k: v for k, v in (cli or {}).items() if v is not None}
     env = env_settings(environ)
     robot_file = cli.get("robot_file", env.get("robot_file"))
@@ -464,12 +465,9 @@ def _load(cli, environ) -> tuple[Settings, dict, _Labels]:
     from_file: dict[str, Any] = {}
     origins: dict[str, str] = {}
     if robot_file:
-        try:
-            data = tomllib.loads(Path(robot_file).read_text())
-        except OSError as exc:
-            raise ConfigError(f"cannot read robot file {robot_file}: {exc.strerror}") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"{robot_file}: not valid TOML: {exc}") from None
+        from .robot import read_robot_file     # kind, size, encoding and nesting checked (common.limits)
+
+        data = read_robot_file(robot_file)
         from_file, origins = _file_layer(data, robot_file)
     origins.update({name: f"CLARKE_{name.upper()}" for name in env})
     for name in cli:

@@ -2,7 +2,8 @@
 
 The shipped file ``common/data/paper_demo.toml`` reproduces the paper's demonstration
 (Sec. VI, Table I). Every key carries its unit in its name; unknown keys are errors, so a typo
-is never silently ignored.
+is never silently ignored. The file's kind, size, encoding and nesting, the segment and joint
+counts and the durations are bounded (:mod:`common.limits`, tabulated in docs/robot-file.md).
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ from pathlib import Path
 from .drives import SegmentDrives, drives_from_dict
 from .errors import ConfigError, ValidationError
 from .layout import JointLayout, symmetric_angles
+from .limits import (MAX_DURATION_S, MAX_JOINTS, MAX_SEGMENTS, check_nesting, decode_utf8, nesting_error,
+                     read_text_file)
 from .trajectory import MODES
 
 
@@ -81,6 +84,8 @@ class RobotConfig:
         """The first ``count`` segments; when more are asked than defined, the last one repeats."""
         if isinstance(count, bool) or not isinstance(count, int) or count < 1:
             raise ConfigError(f"segments must be a positive integer, got {count!r}")
+        if count > MAX_SEGMENTS:
+            raise ConfigError(f"segments must be at most {MAX_SEGMENTS}, got {count}")
         segs = list(self.segments[:count])
         while len(segs) < count:
             segs.append(replace(self.segments[-1], index=len(segs)))
@@ -106,6 +111,8 @@ def make_segment(index: int, n: int, length_m: float, distance_m=0.01, psi_rad=N
     where = f"segment {index}: "
     if isinstance(n, bool) or not isinstance(n, int) or n < 3:
         raise ConfigError(f"{where}n must be an integer >= 3, got {n!r}")
+    if n > MAX_JOINTS:
+        raise ConfigError(f"{where}n must be at most {MAX_JOINTS} (joints of a segment), got {n!r}")
     if isinstance(length_m, bool) or not isinstance(length_m, (int, float)) or not (
             math.isfinite(length_m) and length_m > 0):
         raise ConfigError(f"{where}length_m must be > 0, got {length_m!r}")
@@ -139,7 +146,8 @@ def _number(section: str, name: str, value, minimum: float | None = None, strict
 #: unit mistake: ``phi_max_rad = 100`` was once taken as given).
 FRAMEWORK_MAXIMA = {"phi_max_rad": (2.0 * math.pi, "a segment bends at most one full turn"),
                     "theta_max_rad": (math.pi, "pi already covers every bending plane"),
-                    "sample_time_s": (1.0, "a control loop slower than 1 Hz is not meant")}
+                    "sample_time_s": (1.0, "a control loop slower than 1 Hz is not meant"),
+                    "t_user_s": (MAX_DURATION_S, "a motion of over an hour is a unit mistake")}
 #: Shortest sample time [s]: nothing in the chain runs faster than 10 kHz.
 MIN_SAMPLE_TIME_S = 1e-4
 
@@ -177,7 +185,10 @@ def _section(data: dict, name: str, cls, source: str):
 
 
 def robot_from_dict(data: dict, source: str = "robot file") -> RobotConfig:
-    """Build a :class:`RobotConfig` from parsed TOML (or an equal dict)."""
+    """Build a :class:`RobotConfig` from parsed TOML (or an equal dict); ConfigError names what is wrong."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: a robot description must be a table, got {type(data).__name__}")
+    check_nesting(data, source)
     # [zenoh] and [services] hold service settings (common.config), not the robot.
     unknown = set(data) - {"robot", "framework", "plant", "segments", "zenoh", "services"}
     if unknown:
@@ -201,6 +212,8 @@ def robot_from_dict(data: dict, source: str = "robot file") -> RobotConfig:
     if not isinstance(raw_segments, list) or not all(isinstance(seg, dict) for seg in raw_segments):
         raise ConfigError(f"{source}: segments must be an array of tables ([[segments]] per segment), "
                           f"got {raw_segments!r:.80}")
+    if len(raw_segments) > MAX_SEGMENTS:
+        raise ConfigError(f"{source}: at most {MAX_SEGMENTS} [[segments]], got {len(raw_segments)}")
     segs = []
     for i, seg in enumerate(raw_segments):
         unknown = set(seg) - {"n", "length_m", "distance_m", "psi_rad", "drives"}
@@ -213,21 +226,36 @@ def robot_from_dict(data: dict, source: str = "robot file") -> RobotConfig:
     return RobotConfig(name, tuple(segs), fw, plant)
 
 
-def load_robot(path: str | Path | None = None) -> RobotConfig:
-    """Load a robot file; ``None`` loads the shipped paper demonstration."""
-    if path is None:
-        text = resources.files("common").joinpath("data/paper_demo.toml").read_text()
-        source = "paper_demo.toml"
-    else:
-        try:
-            text = Path(path).read_text()
-        except OSError as exc:
-            raise ConfigError(f"cannot read robot file {path}: {exc.strerror}") from exc
-        source = str(path)
+def parse_toml(text: str, source: str) -> dict:
+    """The TOML document ``text`` as a dict, nested at most :data:`~common.limits.MAX_NESTING` deep.
+
+    Raises ConfigError naming ``source``: not TOML, or nested too deep (deep enough for the
+    parser's recursion limit too).
+    """
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}") from exc
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise nesting_error(source) from None
+    check_nesting(data, source)
+    return data
+
+
+def read_robot_file(path: str | Path) -> dict:
+    """A robot file's parsed content, after checking its kind, size and encoding (:func:`common.limits.read_text_file`)."""
+    return parse_toml(read_text_file(path), str(path))
+
+
+def load_robot(path: str | Path | None = None) -> RobotConfig:
+    """Load a robot file; ``None`` loads the shipped paper demonstration."""
+    if path is None:
+        source = "paper_demo.toml"
+        data = parse_toml(decode_utf8(resources.files("common").joinpath("data/paper_demo.toml").read_bytes(),
+                                      source), source)
+    else:
+        source = str(path)
+        data = read_robot_file(path)
     try:
         return robot_from_dict(data, source)
     except TypeError as exc:

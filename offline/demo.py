@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import socket
 import time
@@ -30,8 +31,9 @@ from types import SimpleNamespace
 
 from common.config import Settings, load_settings
 from common.drives import check_drives_fit
-from common.errors import ClarkeError
-from common.robot import load_robot
+from common.errors import ClarkeError, ConfigError
+from common.limits import check_duration, check_seed
+from common.robot import load_robot, robot_from_dict
 from common.simulation import plan_demo_motion, simulate
 from robot_bridge.frames import check_robot_fits_protocol
 
@@ -44,6 +46,7 @@ from .deploy import (HostsPlacement, Placement, Procs, free_port, live_services,
 from .foxglove_export import export_beside
 from .hosts import Hosts
 from .recording import read_recording, write_simulation
+from .simulate import check_run_length
 from .summary import format_table, summarize
 
 
@@ -224,10 +227,20 @@ def _write_outputs(out: Path, robot, motion, seed: int, mode: str, settle_s: flo
     return summary
 
 
+def _planned_duration(answer: dict, motion) -> float:
+    """The planner's synchronized duration [s], which bounds the run: finite and at most twice the offline plan's + 1 s."""
+    duration, planned = answer.get("duration"), motion.trajectory.duration_s
+    if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not (
+            math.isfinite(duration) and 0 <= duration <= 2 * planned + 1.0):
+        raise ClarkeError(f"the planner answered a duration of {duration!r} s for the goals planned offline to take "
+                          f"{planned:.3f} s: not running a motion that long")
+    return float(duration)
+
+
 def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_file: str | None = None,
              settle_s: float = 2.0, can_interface: str = "virtual", can_channel: str = "vcan0",
              progress=print, hosts: int = 1, security: str = "off", link_proxy: bool = False,
-             during_motion=None, bus_protocol: str = "clarke") -> dict:
+             during_motion=None, bus_protocol: str | None = None) -> dict:
     """Run the demo; returns its summary (also written to ``summary.json``).
 
     ``link_proxy`` (3 hosts): the routers' link passes a delay proxy on ``ops``
@@ -236,13 +249,20 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
     multi-host tests inject their faults there. The summary's ``services`` holds every
     service's last stats (``clarke status --json``). ``bus_protocol = "canopen"``: the bridge
     drives simulated CiA 402 drives (docs/canopen.md), embedded or as ``drive-sim`` on SocketCAN.
+    ``robot_file`` and ``bus_protocol`` None: from ``CLARKE_ROBOT_FILE`` / ``CLARKE_BUS_PROTOCOL``
+    and the robot file's ``[services]``, as every service takes them (:mod:`common.config`).
+
+    Every input is checked before any process starts: seed, settle time [s] and the run's
+    length (:mod:`common.limits`), the robot file and the settings.
     """
     _check_choices(hosts, security)
-    if bus_protocol not in ("clarke", "canopen"):
-        raise ClarkeError(f"--bus-protocol must be clarke or canopen, got {bus_protocol!r}")
-    robot = load_robot(robot_file)
-    # The demo's own setting, from the environment and the robot file like the services' (checked).
-    start_timeout_s = load_settings({"robot_file": robot_file})[0].demo_start_timeout_s
+    check_seed("seed", seed)
+    settle_s = check_duration("settle_s", settle_s)
+    # The demo's own settings, from the flags, the environment and the robot file like the services' (checked).
+    resolved, data = load_settings({"robot_file": robot_file, "bus_protocol": bus_protocol})
+    robot_file, bus_protocol = resolved.robot_file, resolved.bus_protocol
+    start_timeout_s = resolved.demo_start_timeout_s
+    robot = robot_from_dict(data, robot_file) if robot_file else load_robot(None)   # the file is read once
     # Before any process starts: the bridge would refuse it.
     if bus_protocol == "canopen":
         check_drives_fit(robot)
@@ -252,8 +272,9 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
     out.mkdir(parents=True, exist_ok=True)
     mode = mode or robot.framework.trajectory_mode
     if mode != robot.framework.trajectory_mode:
-        raise ValueError("the networked demo uses the robot file's trajectory_mode; pass a robot file to change it")
+        raise ConfigError("the networked demo uses the robot file's trajectory_mode; pass a robot file to change it")
     motion = plan_demo_motion(robot, seed, mode)
+    check_run_length(robot, motion, settle_s)          # the offline open-loop model of the same run
     env = _service_env(motion, seed, robot_file, can_interface, can_channel, bus_protocol)
     recording, bus_log = out / "recording.mcap", out / "bus.log"
     with contextlib.ExitStack() as stack:
@@ -279,7 +300,7 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
                 _wait_services(names, start_timeout_s, procs, progress, live)
             progress(f"all live after {time.monotonic() - t_start:.1f} s; holding the start configuration for 1 s")
             time.sleep(1.0)
-            duration = _send_goals(robot, settings, motion, placement, env, tools)["duration"]
+            duration = _planned_duration(_send_goals(robot, settings, motion, placement, env, tools), motion)
             progress(f"goals sent: synchronized duration {duration:.3f} s (offline plan: {motion.trajectory.duration_s:.3f} s); "
                      f"recording the motion, then {settle_s:g} s of settling")
             t_end = time.monotonic() + duration + settle_s + 0.1

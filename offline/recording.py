@@ -8,6 +8,10 @@ message's ``stamp`` [ns]. Metadata records:
 ``clarke.robot``  ``{"description": <JSON of RobotConfig.to_dict()>}``
 ``clarke.run``    free-form strings describing the run (``loop``, ``seed``, ``mode``, ...)
 
+The robot metadata is input like a robot file: read back, it is checked with the same limits
+(:func:`robot_from_metadata`, docs/robot-file.md), so a recording that claims 10^6 segments is
+refused at once instead of being built.
+
 Crash safety (:class:`McapRecorder`). The header and the metadata are written and flushed
 before the first message. Messages go into chunks that close when their log times span
 ``chunk_span_s`` (0.5 s), when they hold ``chunk_bytes`` (1 MiB uncompressed), or when the
@@ -43,7 +47,8 @@ from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap.writer import Writer
 
 from common import keys, schema
-from common.errors import ClarkeError, SchemaError
+from common.errors import ClarkeError, ConfigError, SchemaError
+from common.limits import MAX_ROBOT_FILE_BYTES, nesting_error
 from common.robot import RobotConfig, robot_from_dict
 # The writer lives with the recorder service, which must not import offline: re-exported here.
 from services.recording_writer import (CHUNK_BYTES, CHUNK_SPAN_S, MESSAGE_ENCODING, ROBOT_METADATA,  # noqa: F401
@@ -255,16 +260,45 @@ def _read_stream(f: BinaryIO, size: int) -> _Content:
                     f"{records.problem}; {records.intact_bytes} of {size} bytes are intact")
 
 
+def robot_from_metadata(record: dict, path: Path) -> RobotConfig:
+    """The robot of a ``clarke.robot`` metadata record, checked as a robot file is (:mod:`common.limits`).
+
+    The ``description`` is JSON text of at most :data:`~common.limits.MAX_ROBOT_FILE_BYTES`,
+    nested at most :data:`~common.limits.MAX_NESTING` deep, and a valid robot
+    (:func:`common.robot.robot_from_dict`: at most 64 segments of at most 64 joints, ...).
+
+    Raises
+    ------
+    ConfigError
+        ``<path> metadata: ...`` naming what is wrong.
+    """
+    source = f"{path} metadata"
+    text = record.get("description")
+    if not isinstance(text, str):
+        raise ConfigError(f"{source}: the clarke.robot record has no 'description'")
+    size = len(text.encode("utf-8", "surrogatepass"))
+    if size > MAX_ROBOT_FILE_BYTES:
+        raise ConfigError(f"{source}: the clarke.robot description is {size} bytes, more than "
+                          f"{MAX_ROBOT_FILE_BYTES // (1 << 20)} MiB ({MAX_ROBOT_FILE_BYTES} bytes), the limit of a robot file")
+    try:
+        description = json.loads(text)
+    except ValueError as exc:
+        raise ConfigError(f"{source}: the clarke.robot record has no valid 'description' JSON "
+                          f"({type(exc).__name__}: {exc})") from None
+    except RecursionError:
+        raise nesting_error(source) from None
+    try:
+        return robot_from_dict(description, source)
+    except (TypeError, ConfigError) as exc:     # "segment 0: ..." names no file: say it is this metadata
+        message = str(exc)
+        raise ConfigError(message if message.startswith(source) else f"{source}: {message}") from None
+
+
 def _robot_of(metadata: list[Metadata], path: Path, content: _Content) -> tuple[RobotConfig, dict[str, str]]:
     robot, run_info = None, {}
     for meta in metadata:
         if meta.name == ROBOT_METADATA:
-            try:
-                description = json.loads(meta.metadata["description"])
-            except (KeyError, ValueError) as exc:
-                raise ClarkeError(f"{path}: the clarke.robot metadata record has no valid 'description' JSON "
-                                  f"({type(exc).__name__}: {exc})") from None
-            robot = robot_from_dict(description, f"{path} metadata")
+            robot = robot_from_metadata(meta.metadata, path)
         elif meta.name == RUN_METADATA:
             run_info = dict(meta.metadata)
     if robot is None:

@@ -8,11 +8,14 @@ from __future__ import annotations
 
 import json
 import logging
+import math
+import os
 import time
 from pathlib import Path
 
-from common.robot import load_robot
-from common.simulation import plan_demo_motion, simulate
+from common.limits import check_duration, check_seed, check_simulated_samples
+from common.robot import RobotConfig, load_robot
+from common.simulation import Motion, plan_demo_motion, simulate
 
 from . import figures
 from .foxglove_export import export_beside
@@ -22,23 +25,41 @@ from .summary import format_table, summarize
 log = logging.getLogger(__name__)
 
 
+def check_run_length(robot: RobotConfig, motion: Motion, settle_s: float) -> int:
+    """The samples of a simulated run of ``motion`` plus ``settle_s`` [s] (as :func:`common.simulation.simulate`
+    counts them), after checking that samples x segments is within
+    :data:`common.limits.MAX_SIMULATED_SAMPLES`: before anything is allocated."""
+    ts = robot.framework.sample_time_s
+    samples = int(math.ceil((motion.trajectory.end_time_s + settle_s) / ts)) + 1
+    check_simulated_samples(samples, len(robot.segments), f"a {motion.trajectory.end_time_s:.6g} s motion "
+                            f"(framework.t_user_s = {robot.framework.t_user_s:g}) and {settle_s:g} s settle time "
+                            f"at framework.sample_time_s = {ts:g} s")
+    return samples
+
+
 def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None = None, mode: str | None = None,
                    robot_file: str | Path | None = None, settle_s: float = 2.0,
                    progress=lambda line: None) -> dict:
     """Simulate, record, plot and summarize; returns the summary dict.
 
+    ``robot_file`` None: ``CLARKE_ROBOT_FILE``, else the paper robot (as every command takes it).
     ``segment_count``: simulate that many segments (the robot file's first ones, the last one
     repeated beyond them); default, the robot file's segments. ``progress`` receives one
-    human-readable line per stage.
+    human-readable line per stage. Every input is checked before anything is allocated or
+    written (:mod:`common.limits`): the seed, the settle time [s], the robot file, and the
+    run's samples x segments.
     """
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    robot = load_robot(robot_file)
+    check_seed("seed", seed)
+    settle_s = check_duration("settle_s", settle_s)
+    robot = load_robot(robot_file or os.environ.get("CLARKE_ROBOT_FILE") or None)
     if segment_count is not None:
         robot = robot.with_segment_count(segment_count)
     segments = len(robot.segments)
     mode = mode or robot.framework.trajectory_mode
     motion = plan_demo_motion(robot, seed, mode)
+    check_run_length(robot, motion, settle_s)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
     progress(f"planned {segments} segments (seed {seed}, mode {mode}): own durations "
              + ", ".join(f"{d:.2f}" for d in motion.durations_s)
              + f" s -> synchronized {motion.trajectory.duration_s:.3f} s")

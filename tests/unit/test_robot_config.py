@@ -380,7 +380,7 @@ def _env_error(environ: dict, *fragments):
     ("CLARKE_SIM_FEEDBACK_PERIOD_S", "-0.01", ["sim_feedback_period_s"]),
     ("CLARKE_COMMAND_TIMEOUT_S", "61", ["command_timeout_s", "(0, 60]"]),
     ("CLARKE_RATE_LIMIT_FACTOR", "nan", ["rate_limit_factor"]),
-    ("CLARKE_PLANT_SEED", "-3", ["plant_seed", ">= 0"]),
+    ("CLARKE_PLANT_SEED", "-3", ["plant_seed", "[0, 4294967295]"]),
     ("CLARKE_PLANNER_SEED", "2.5", ["planner_seed (CLARKE_PLANNER_SEED) must be an integer"]),
     ("CLARKE_ENCODER_N", "2", ["encoder_n", "[3, 256]"]),
     ("CLARKE_LOG_LEVEL", "LOUD", ["log_level", "DEBUG", "'LOUD'"]),
