@@ -344,14 +344,16 @@ def cmd_certs(args) -> int:
     from offline.certs import make_certs, make_credentials
 
     hosts: dict[str, list[str]] = {}
-    for spec in args.host or ["robot", "ops", "view"]:
+    for spec in args.host or ["robot", "ops"]:
         name, _, names = spec.partition("=")
         hosts[name.strip()] = [n.strip() for n in names.split(",") if n.strip()]
-    made = make_certs(args.out, hosts, days=args.days, overwrite=args.overwrite)
+    clients = [c.strip() for c in (args.client if args.client is not None else ["view"])]
+    make_certs(args.out, hosts, days=args.days, overwrite=args.overwrite, clients=clients)
     users = make_credentials(args.out, list(ROLES), overwrite=args.overwrite)
-    _out(f"wrote to {args.out}: CA (ca.pem, ca.key: keep ca.key off the robots), host certificates "
-         f"{', '.join(h for h in made if h != 'ca')}, credentials users/<role>.cred for {', '.join(ROLES)}, "
-         f"and the routers' users/dictionary.txt ({len(users) - 1} users)")
+    _out(f"wrote to {args.out}: CA (ca.pem, ca.key: keep ca.key off the robots), router certificates "
+         f"<router>.pem and <router>.link.pem for {', '.join(hosts)} (router processes only), client certificates "
+         f"clients/<name>.pem for {', '.join(clients) or 'none'}, credentials users/<role>.cred for "
+         f"{', '.join(ROLES)}, and the routers' users/dictionary.txt ({len(users) - 1} users)")
     return 0
 
 
@@ -518,7 +520,10 @@ def _add_tool_commands(sub) -> None:
     s = sub.add_parser("certs", help="a CA, host certificates and per-role credentials for the security profile")
     s.add_argument("--out", help="folder to write (created, mode 0700)")
     s.add_argument("--host", action="append", metavar="NAME[=ADDR,...]",
-                   help="a host to certify, with its addresses or DNS names (repeatable; default robot, ops, view)")
+                   help="a router's host to certify, with its addresses or DNS names (repeatable; default robot, ops)")
+    s.add_argument("--client", action="append", metavar="NAME",
+                   help="a client certificate, for a process reaching a router over TLS from another host "
+                        "(repeatable; default view)")
     s.add_argument("--days", type=int, default=825, help="validity of the certificates (default 825)")
     s.add_argument("--overwrite", action="store_true", help="replace existing files (a new CA: every host needs new ones)")
     s.add_argument("--print-acl", metavar="ROBOT", help="print the routers' access control for ROBOT as JSON, write nothing")

@@ -61,7 +61,9 @@ class Settings:
     security_dictionary_file: str | None = None   # router: every user's ``user:password`` (mode 0600)
     security_ca_file: str | None = None       # TLS: the deployment's CA certificate
     security_cert_file: str | None = None     # TLS: this host's certificate ...
-    security_key_file: str | None = None      # ... and private key (mode 0600)
+    security_key_file: str | None = None      # ... and private key (mode 0600); a router's: its listen pair
+    security_link_cert_file: str | None = None  # router: the certificate it presents dialling another router ...
+    security_link_key_file: str | None = None   # ... and its private key (mode 0600)
     security_routers: tuple[str, ...] = ()    # router: certificate common names of the routers it trusts
     # [services]
     sample_time_s: float | None = None        # default: the robot file's framework.sample_time_s
@@ -323,7 +325,7 @@ def _check(s: Settings, label=None) -> Settings:
             except ValueError as exc:
                 raise ConfigError(f"{label(name)}: {exc}") from None
     for name in ("zenoh_config", "security_credentials_file", "security_dictionary_file", "security_ca_file",
-                 "security_cert_file", "security_key_file"):
+                 "security_cert_file", "security_key_file", "security_link_cert_file", "security_link_key_file"):
         if getattr(s, name) and not Path(getattr(s, name)).is_file():
             raise ConfigError(f"{label(name)}: no such file {getattr(s, name)!r}")
     try:

@@ -7,7 +7,12 @@ With ``security = "on"`` (docs/security.md):
 - each client authenticates to its router with its own user and password (Zenoh ``usrpwd``),
   read from a credentials file that only its owner may read (:func:`read_credentials`);
 - routers link to each other over TLS with mutual authentication (both present certificates
-  signed by the deployment's CA) and know each other by the certificates' common names;
+  signed by the deployment's CA). A router trusts a link as another router's only when it sees
+  a router's certificate that a client cannot present: the one it dialled presented its listen
+  certificate (serverAuth only, which rustls refuses from a connecting party), or the one that
+  dialled it presented its link certificate *and* the ``router`` user's password
+  (:func:`acl`; the certificate kinds: :mod:`offline.certs`). Any other link has exactly the
+  rights of its user;
 - every router enforces one access-control list, generated here from :data:`ROLES`, deny by
   default: a user may put, subscribe, declare a queryable, query or declare a liveliness token
   only on the keys its role names.
@@ -97,6 +102,16 @@ ROLES: dict[str, Role] = {
 SERVICE_ROLE = {"status": "viewer", "health": "viewer", "goto": "operator", "reset-faults": "operator"}
 
 
+def link_common_name(router: str) -> str:
+    """The common name of ``router``'s link certificate (what it presents when it dials another router)."""
+    return f"{router}.router-link"
+
+
+def client_common_name(name: str) -> str:
+    """The common name of the client certificate ``name`` (a process reaching a router over TLS)."""
+    return f"{name}.client"
+
+
 def role_of(service: str) -> str:
     """The role (and user) of ``service``."""
     return SERVICE_ROLE.get(service, service)
@@ -105,11 +120,23 @@ def role_of(service: str) -> str:
 def acl(robot: str, router_names: tuple[str, ...] | list[str]) -> dict:
     """The access-control section of every router's config for ``robot``, deny by default.
 
-    ``router_names``: the common names of the routers' certificates. A router-to-router link
-    is trusted in both directions with every message on ``clarke/<robot>/**`` (each router
-    has already checked its own clients); everything else is checked per user at the router
-    the user is connected to (``ingress``). Anything a router may send to one of its own
-    clients passes (``egress``): what a user receives is limited by what others may put.
+    ``router_names``: the routers' names (their listen certificates' common names). A
+    router-to-router link is trusted in both directions with every message on
+    ``clarke/<robot>/**`` (each router has already checked its own clients). Zenoh 1.10.2 binds a
+    link to every subject it matches, AND across a subject's lists (``cert_common_names``,
+    ``usernames``, ...), wildcard for a list left out; and only the listening side of a link
+    learns the dialler's user (usrpwd is one-way). So a router link is recognised as:
+
+    - ``router-dialled``: the certificate CN of a router's *listen* certificate. Only a link this
+      router dialled shows one: the certificate is serverAuth only, and rustls refuses it from a
+      connecting party;
+    - ``router-dialling``: the CN of a router's *link* certificate AND the user ``router``: a
+      client that presents a router's link certificate with its own password matches only its
+      own role's subject.
+
+    Everything else is checked per user at the router the user is connected to (``ingress``).
+    Anything a router may send to one of its own clients passes (``egress``): what a user
+    receives is limited by what others may put.
     """
     root = f"clarke/{robot}"
     rules = [{"id": "egress-all", "messages": list(_EVERY_MESSAGE), "flows": ["egress"], "permission": "allow",
@@ -118,8 +145,10 @@ def acl(robot: str, router_names: tuple[str, ...] | list[str]) -> dict:
               "key_exprs": [f"{root}/**"]}]
     subjects, policies = [], []
     if router_names:   # none: a single router, no router-to-router links
-        subjects.append({"id": "routers", "cert_common_names": list(router_names)})
-        policies.append({"id": "routers", "rules": ["routers"], "subjects": ["routers"]})
+        subjects.append({"id": "router-dialled", "cert_common_names": list(router_names)})
+        subjects.append({"id": "router-dialling", "cert_common_names": [link_common_name(n) for n in router_names],
+                         "usernames": ["router"]})
+        policies.append({"id": "routers", "rules": ["routers"], "subjects": ["router-dialled", "router-dialling"]})
 
     def rule(role, what, messages, exprs):
         """Add one ingress rule for ``role`` and return its id."""
@@ -148,26 +177,41 @@ def acl(robot: str, router_names: tuple[str, ...] | list[str]) -> dict:
             "policies": policies}
 
 
-def tls_paths(ca_file: str | None, cert_file: str | None, key_file: str | None, listen: bool, connect: bool,
-              what: str) -> dict:
-    """The TLS part of a Zenoh config: the CA, this host's certificate and key, mutual TLS on."""
-    missing = [n for n, v in (("security_ca_file", ca_file), ("security_cert_file", cert_file),
-                              ("security_key_file", key_file)) if not v]
+#: The certificate and key settings of each use: a router's listeners, a router dialling a
+#: router, a client dialling its router (module docstring of offline.certs for the kinds).
+_TLS_PAIRS = {"listen": ("security_cert_file", "security_key_file"),
+              "link": ("security_link_cert_file", "security_link_key_file"),
+              "client": ("security_cert_file", "security_key_file")}
+
+
+def tls_paths(settings, listen: bool, connect: str | None, what: str) -> dict:
+    """The TLS part of a Zenoh config: the CA, the certificates and keys of this process, mutual TLS on.
+
+    ``listen``: the router's listen certificate for its ``tls/`` listeners; ``connect``:
+    ``"link"`` (a router's link certificate, to dial another router), ``"client"`` (a client
+    certificate) or ``None`` (dials nothing over TLS).
+    """
+    names = ["security_ca_file"] + (list(_TLS_PAIRS["listen"]) if listen else [])
+    if connect:
+        names += [n for n in _TLS_PAIRS[connect] if n not in names]
+    missing = [n for n in names if not getattr(settings, n)]
     if missing:
         raise ConfigError(f"security on: {what} needs {', '.join(missing)} (TLS with mutual authentication); "
-                          f"`clarke certs --out DIR` makes a CA and host certificates")
-    for name, path in (("security_ca_file", ca_file), ("security_cert_file", cert_file),
-                       ("security_key_file", key_file)):
-        if not Path(path).is_file():
-            raise ConfigError(f"{name}: no such file {path!r}")
-    _check_private(key_file, "security_key_file", "private key")
-    out = {"transport/link/tls/root_ca_certificate": str(ca_file), "transport/link/tls/enable_mtls": True}
+                          f"`clarke certs --out DIR` makes a CA, the routers' and the clients' certificates")
+    for name in names:
+        if not Path(getattr(settings, name)).is_file():
+            raise ConfigError(f"{name}: no such file {getattr(settings, name)!r}")
+        if name.endswith("key_file"):
+            _check_private(getattr(settings, name), name, "private key")
+    out = {"transport/link/tls/root_ca_certificate": str(settings.security_ca_file),
+           "transport/link/tls/enable_mtls": True}
     if listen:
-        out["transport/link/tls/listen_private_key"] = str(key_file)
-        out["transport/link/tls/listen_certificate"] = str(cert_file)
+        out["transport/link/tls/listen_certificate"] = str(settings.security_cert_file)
+        out["transport/link/tls/listen_private_key"] = str(settings.security_key_file)
     if connect:
-        out["transport/link/tls/connect_private_key"] = str(key_file)
-        out["transport/link/tls/connect_certificate"] = str(cert_file)
+        cert, key = _TLS_PAIRS[connect]
+        out["transport/link/tls/connect_certificate"] = str(getattr(settings, cert))
+        out["transport/link/tls/connect_private_key"] = str(getattr(settings, key))
     return out
 
 
@@ -230,7 +274,8 @@ def session_security(settings, role: str, robot: str, as_service: bool = True) -
     """Zenoh configuration paths and values that the security profile adds for ``role`` (``{}`` when off).
 
     A router gets the users' dictionary, the access control of :func:`acl` and, for its TLS
-    endpoints, its certificate for both listening and connecting. Anything else becomes a
+    endpoints, its listen certificate (``tls/`` listeners) and its link certificate (``tls/``
+    links to other routers). Anything else becomes a
     client that listens on nothing and authenticates with its credentials file, which must
     belong to its role when it is a service (a controller running as ``bridge`` would only see
     its messages dropped by the router, silently). ``as_service=False``: a tool's session
@@ -255,10 +300,10 @@ def session_security(settings, role: str, robot: str, as_service: bool = True) -
         if settings.zenoh_router_connect and user is None:
             raise ConfigError("security on: a router that links to other routers (zenoh_router_connect) needs "
                               "security_credentials_file (its own user)")
-        endpoints = tuple(settings.zenoh_listen) + tuple(settings.zenoh_router_connect)
-        if _needs_tls(endpoints):
-            out.update(tls_paths(settings.security_ca_file, settings.security_cert_file, settings.security_key_file,
-                                 listen=True, connect=True, what="a router with TLS endpoints"))
+        listen, dial = _needs_tls(settings.zenoh_listen), _needs_tls(settings.zenoh_router_connect)
+        if listen or dial:
+            out.update(tls_paths(settings, listen=listen, connect="link" if dial else None,
+                                 what="a router with TLS endpoints"))
         return out
     if user is None:
         raise ConfigError(f"security on: {role} needs security_credentials_file (its `user:password` file, "
@@ -269,8 +314,7 @@ def session_security(settings, role: str, robot: str, as_service: bool = True) -
     out["mode"] = "client"
     out["listen/endpoints"] = []
     if _needs_tls(settings.zenoh_connect):
-        out.update(tls_paths(settings.security_ca_file, settings.security_cert_file, settings.security_key_file,
-                             listen=False, connect=True, what=f"{role} connecting over TLS"))
+        out.update(tls_paths(settings, listen=False, connect="client", what=f"{role} connecting over TLS"))
     return out
 
 

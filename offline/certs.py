@@ -2,12 +2,26 @@
 
 Zenoh's TLS link (rustls) checks more than ``openssl req -x509`` gives by default: the peer's
 certificate must name the address dialled (``tls/127.0.0.1:<port>`` needs ``IP:127.0.0.1`` in
-the subject alternative names; the common name is not looked at), must carry the extended key
-usage of its role, and must chain to the configured root. With mutual TLS every process is
-both: the router presents its certificate as a listener (serverAuth) and a bridge or service
-presents its own as a connector (clientAuth), and the router may also connect to another router.
-So every host certificate here gets both usages and the loopback names, and one test CA signs
-them all.
+the subject alternative names; the common name is not looked at for that), must carry the
+extended key usage (EKU) of its side of the handshake, and must chain to the configured root.
+
+Three kinds of certificate, one CA, told apart by that EKU (which rustls enforces on both sides,
+measured with eclipse-zenoh 1.10.2) and by their common names, which the routers' access control
+matches (docs/security.md):
+
+- a router's **listen** certificate ``<router>.pem``: serverAuth only, CN ``<router>``, the
+  router's names and addresses. It can only be presented by a listener: a client that presents
+  it is refused in the handshake ("certificate does not allow extended key usage for client
+  authentication"). A router that dials another knows it by this CN;
+- a router's **link** certificate ``<router>.link.pem``: clientAuth only, CN
+  ``<router>.router-link``, what a router presents when it dials another. The router it dials
+  grants router-link rights only to this CN *and* the ``router`` user's password together;
+- a **client** certificate ``clients/<name>.pem``: clientAuth only, CN ``<name>.client``, for a
+  process that reaches a router over TLS from another host (a laptop's viewer). It proves only
+  that the process may open a TLS link; its rights come from its user and password.
+
+A host label has no dots, so no name a host or client is given can make one kind's CN equal
+another's. Only router processes get router keys; no service gets one (``offline.deploy``).
 
 The private keys are written unencrypted (Zenoh reads a plain PEM file) and only their owner
 may read them; for the same reason ``read_credentials`` refuses a password file that others
@@ -123,40 +137,66 @@ def _sans(host: str, extra: list[str]) -> list[x509.GeneralName]:
     return entries
 
 
+def _check_names(names, what: str) -> None:
+    for name in names:
+        if not isinstance(name, str) or not _LABEL.fullmatch(name):
+            raise ClarkeError(f"{what} name {name!r} is not a valid DNS label (letters, digits, '-', "
+                              "at most 63, not starting or ending with '-')")
+        if name.lower() == "ca":
+            raise ClarkeError(f"{what} name 'ca' would overwrite the CA's own files; choose another name")
+    if len({n.lower() for n in names}) != len(names):
+        raise ClarkeError(f"{what} names differ only in case: {sorted(names)}")
+
+
+def _usage(server: bool) -> x509.ExtendedKeyUsage:
+    """One side of the handshake only: serverAuth for a listener, clientAuth for a connector."""
+    return x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH if server else ExtendedKeyUsageOID.CLIENT_AUTH])
+
+
 def make_certs(out: str | Path, hosts: dict[str, list[str]], days: int = 825,
-               ca_name: str = "clarke-framework test CA", overwrite: bool = False) -> dict[str, dict[str, Path]]:
-    """Make a CA and one certificate per host in ``out``: ``ca.pem``/``ca.key``, ``<host>.pem``/``<host>.key``.
+               ca_name: str = "clarke-framework test CA", overwrite: bool = False,
+               clients: list[str] | tuple[str, ...] = ()) -> dict[str, dict[str, Path]]:
+    """Make a CA, each router's listen and link certificates and each client's certificate in ``out``.
 
-    ``hosts`` maps each host name (one DNS label, used as CN, as SAN and as file name) to extra
-    subject alternative names: addresses (IPv4 or IPv6) become IP entries, other names DNS
-    entries. Every host certificate also names ``localhost`` and ``127.0.0.1`` so the same file
-    serves loopback tests. The default 825 days is the longest validity some TLS clients
-    accept for a leaf certificate. Keys are EC P-256.
+    ``hosts`` maps each router's host name (one DNS label: the listen certificate's CN and a SAN,
+    and the file name) to extra subject alternative names: addresses (IPv4 or IPv6) become IP
+    entries, other names DNS entries. Every listen certificate also names ``localhost`` and
+    ``127.0.0.1`` so the same file serves loopback tests. ``clients``: the names (DNS labels) of
+    client certificates, for processes that reach a router over TLS from another host. The
+    default 825 days is the longest validity some TLS clients accept for a leaf certificate.
+    Keys are EC P-256. The kinds and their common names: the module docstring.
 
-    Returns ``{"ca": {"cert": path, "key": path}, "<host>": {"cert": ..., "key": ...}, ...}``.
+    Returns ``{"ca": {"cert", "key"}, "<router>": {"cert", "key", "link_cert", "link_key"}, ...,
+    "clients/<name>": {"cert", "key"}, ...}`` (paths; a ``/`` is in no host name).
 
     Long because every check is done before anything is written (a refusal leaves no half-made
     folder), then each file is written in one place.
     """
+    from common.security import client_common_name, link_common_name
+
     out = Path(out)
+    if isinstance(clients, str):
+        raise ClarkeError(f"clients must be a list of names, got the string {clients!r}")
+    clients = list(clients)
     if days < 1:
         raise ClarkeError(f"days must be >= 1, got {days}")
-    if not hosts:
+    if not hosts and not clients:
         raise ClarkeError("hosts is empty: name at least one host to make a certificate for")
-    for host in hosts:
-        if not isinstance(host, str) or not _LABEL.fullmatch(host):
-            raise ClarkeError(f"host name {host!r} is not a valid DNS label (letters, digits, '-', "
-                              "at most 63, not starting or ending with '-')")
-        if host.lower() == "ca":
-            raise ClarkeError("host name 'ca' would overwrite the CA's own files; choose another name")
-    if len({h.lower() for h in hosts}) != len(hosts):
-        raise ClarkeError(f"host names differ only in case: {sorted(hosts)}")
+    _check_names(list(hosts), "host")
+    _check_names(clients, "client")
     # Parse every SAN before writing anything.
     sans = {host: _sans(host, extra) for host, extra in hosts.items()}
 
-    paths = {name: {"cert": out / f"{name}.pem", "key": out / f"{name}.key"} for name in ["ca", *hosts]}
+    paths: dict[str, dict[str, Path]] = {"ca": {"cert": out / "ca.pem", "key": out / "ca.key"}}
+    for host in hosts:
+        paths[host] = {"cert": out / f"{host}.pem", "key": out / f"{host}.key",
+                       "link_cert": out / f"{host}.link.pem", "link_key": out / f"{host}.link.key"}
+    for name in clients:
+        paths[f"clients/{name}"] = {"cert": out / "clients" / f"{name}.pem", "key": out / "clients" / f"{name}.key"}
     _refuse_existing([p for pair in paths.values() for p in pair.values()], overwrite)
     _make_dir(out)
+    if clients:
+        _make_dir(out / "clients")
 
     now = datetime.datetime.now(datetime.timezone.utc)
     ca_key = ec.generate_private_key(ec.SECP256R1())
@@ -171,25 +211,35 @@ def make_certs(out: str | Path, hosts: dict[str, list[str]], days: int = 825,
                .sign(ca_key, hashes.SHA256()))
     _write(paths["ca"]["key"], _key_pem(ca_key), _KEY_MODE)
     _write(paths["ca"]["cert"], _cert_pem(ca_cert), _CERT_MODE)
-
     ca_ski = ca_cert.extensions.get_extension_for_class(x509.SubjectKeyIdentifier).value
-    for host in hosts:
+
+    def leaf(cn: str, server: bool, cert_path: Path, key_path: Path, names=None) -> None:
+        """Sign and write one leaf certificate and its key."""
         key = ec.generate_private_key(ec.SECP256R1())
-        cert = (_builder(host, ca_subject, key.public_key(), days, now)
-                .add_extension(x509.SubjectAlternativeName(sans[host]), critical=False)
-                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+        builder = _builder(cn, ca_subject, key.public_key(), days, now)
+        if names:
+            builder = builder.add_extension(x509.SubjectAlternativeName(names), critical=False)
+        cert = (builder.add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
                 # An ECDSA key only signs the handshake: digitalSignature, no keyEncipherment.
                 .add_extension(x509.KeyUsage(digital_signature=True, content_commitment=False,
                                              key_encipherment=False, data_encipherment=False,
                                              key_agreement=False, key_cert_sign=False, crl_sign=False,
                                              encipher_only=False, decipher_only=False), critical=True)
-                .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
-                                                      ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
+                .add_extension(_usage(server), critical=False)
                 .add_extension(x509.AuthorityKeyIdentifier.from_issuer_subject_key_identifier(ca_ski),
                                critical=False)
                 .sign(ca_key, hashes.SHA256()))
-        _write(paths[host]["key"], _key_pem(key), _KEY_MODE)
-        _write(paths[host]["cert"], _cert_pem(cert), _CERT_MODE)
+        _write(key_path, _key_pem(key), _KEY_MODE)
+        _write(cert_path, _cert_pem(cert), _CERT_MODE)
+
+    for host in hosts:
+        leaf(host, True, paths[host]["cert"], paths[host]["key"], sans[host])
+        # A connector's certificate names itself only (RFC 5280 profiles want a SAN; nobody dials it).
+        cn = link_common_name(host)
+        leaf(cn, False, paths[host]["link_cert"], paths[host]["link_key"], [x509.DNSName(cn.lower())])
+    for name in clients:
+        cn = client_common_name(name)
+        leaf(cn, False, paths[f"clients/{name}"]["cert"], paths[f"clients/{name}"]["key"], [x509.DNSName(cn.lower())])
     return paths
 
 

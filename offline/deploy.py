@@ -90,19 +90,34 @@ class Procs:
         return took
 
 
-def security_env(security_dir: Path | None, name: str, host: str | None = None) -> dict:
-    """The security settings of process ``name`` (its role's credentials; ``host``'s certificate if given)."""
+def security_env(security_dir: Path | None, name: str, host: str | None = None, tls: bool = False) -> dict:
+    """The security settings of process ``name``: the files it gets, and no others (docs/security.md).
+
+    Every process gets its role's credentials. A router (``name == "router"``) also gets the
+    users' dictionary, the CA and ``host``'s router certificates: the listen pair and the link
+    pair. Any other process gets no certificate and no key, unless it reaches its router over
+    TLS from another host (``tls``): then the CA and ``host``'s client certificate. No service
+    ever gets a router's key.
+    """
     if security_dir is None:
         return {"CLARKE_SECURITY": "off"}
     from common.security import role_of
 
     d = security_dir
-    out = {"CLARKE_SECURITY": "on", "CLARKE_SECURITY_CREDENTIALS_FILE": str(d / "users" / f"{role_of(name)}.cred"),
-           "CLARKE_SECURITY_CA_FILE": str(d / "ca.pem")}
-    if host:
-        out.update(CLARKE_SECURITY_CERT_FILE=str(d / f"{host}.pem"), CLARKE_SECURITY_KEY_FILE=str(d / f"{host}.key"))
+    out = {"CLARKE_SECURITY": "on", "CLARKE_SECURITY_CREDENTIALS_FILE": str(d / "users" / f"{role_of(name)}.cred")}
     if name == "router":
         out["CLARKE_SECURITY_DICTIONARY_FILE"] = str(d / "users" / "dictionary.txt")
+        if host:
+            out.update(CLARKE_SECURITY_CA_FILE=str(d / "ca.pem"),
+                       CLARKE_SECURITY_CERT_FILE=str(d / f"{host}.pem"), CLARKE_SECURITY_KEY_FILE=str(d / f"{host}.key"),
+                       CLARKE_SECURITY_LINK_CERT_FILE=str(d / f"{host}.link.pem"),
+                       CLARKE_SECURITY_LINK_KEY_FILE=str(d / f"{host}.link.key"))
+    elif tls:
+        if not host:
+            raise ClarkeError(f"{name} connects over TLS: name the host whose client certificate it gets")
+        out.update(CLARKE_SECURITY_CA_FILE=str(d / "ca.pem"),
+                   CLARKE_SECURITY_CERT_FILE=str(d / "clients" / f"{host}.pem"),
+                   CLARKE_SECURITY_KEY_FILE=str(d / "clients" / f"{host}.key"))
     return out
 
 
@@ -124,8 +139,8 @@ class Placement:
             out["CLARKE_ZENOH_LISTEN"] = self.endpoint
         return {**out, **self._security_env(name)}
 
-    def _security_env(self, name: str, host: str | None = None) -> dict:
-        return security_env(self.security_dir, name, host)
+    def _security_env(self, name: str, host: str | None = None, tls: bool = False) -> dict:
+        return security_env(self.security_dir, name, host, tls)
 
     def argv(self, name: str, argv: list[str]) -> list[str]:
         """The command line of process ``name`` (entering its host where there are hosts)."""
@@ -193,7 +208,7 @@ class HostsPlacement(Placement):
             via = f"{self.link}/127.0.0.1:{self.PROXY_PORT}" if self.link_proxy else self.link_endpoint("robot")
             out["CLARKE_ZENOH_ROUTER_CONNECT"] = via if host == "ops" else ""
             out["CLARKE_SECURITY_ROUTERS"] = "robot,ops"
-        return {**out, **self._security_env(role, host)}
+        return {**out, **self._security_env(role, host, tls=host == "view")}
 
     def argv(self, name: str, argv: list[str]) -> list[str]:
         """The command line of process ``name`` (entering its host where there are hosts)."""
@@ -229,12 +244,12 @@ def live_services(placement: Placement, env: dict) -> set[str]:
 
 
 def prepare_security(folder: Path, net=None) -> Path:
-    """A CA, host certificates (with the hosts' addresses) and every role's credentials in ``folder``."""
+    """A CA, the routers' certificates (with the hosts' addresses), ``view``'s client certificate and every role's credentials in ``folder``."""
     from common.security import ROLES
 
     from .certs import make_certs, make_credentials
 
-    names = {h: ([net.address(h)] if net else []) for h in ("robot", "ops", "view")}
-    make_certs(folder, names, overwrite=True)
+    names = {h: ([net.address(h)] if net else []) for h in ("robot", "ops")}
+    make_certs(folder, names, overwrite=True, clients=["view"])
     make_credentials(folder, list(ROLES), overwrite=True)
     return folder

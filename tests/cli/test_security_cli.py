@@ -30,9 +30,10 @@ def secrets(tmp_path_factory):
 def test_certs_writes_a_ca_host_certificates_and_private_credentials(secrets):
     out, stdout = secrets
     assert "robot, ops" in stdout
-    for name in ("ca.pem", "robot.pem", "ops.pem"):
+    for name in ("ca.pem", "robot.pem", "ops.pem", "robot.link.pem", "ops.link.pem", "clients/view.pem"):
         assert (out / name).stat().st_size > 300
-    for private in ["ca.key", "robot.key", "ops.key", "users/dictionary.txt", "users/controller.cred"]:
+    for private in ["ca.key", "robot.key", "ops.key", "robot.link.key", "ops.link.key", "clients/view.key",
+                    "users/dictionary.txt", "users/controller.cred"]:
         assert stat.S_IMODE((out / private).stat().st_mode) == 0o600, private
     again = clarke("certs", "--out", str(out))
     assert again.returncode == 2 and "overwrite" in again.stderr
@@ -42,7 +43,8 @@ def test_print_acl_is_the_generated_table(secrets):
     done = clarke("certs", "--print-acl", "demo", "--router", "robot")
     assert done.returncode == 0
     table = json.loads(done.stdout)
-    assert table["default_permission"] == "deny" and {"id": "routers", "cert_common_names": ["robot"]} in table["subjects"]
+    assert table["default_permission"] == "deny" and {"id": "router-dialled", "cert_common_names": ["robot"]} in table["subjects"]
+    assert {"id": "router-dialling", "cert_common_names": ["robot.router-link"], "usernames": ["router"]} in table["subjects"]
 
 
 @pytest.mark.parametrize("case", ["loose_mode", "no_credentials", "wrong_role", "no_dictionary"])

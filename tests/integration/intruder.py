@@ -36,13 +36,13 @@ def main() -> int:
     spec = json.loads(sys.argv[1])
     if "probe" in spec:   # from inside a host: may anything connect to its listeners without a password?
         sec = spec["security"]
-        tls = dict(ca=f"{sec}/ca.pem", cert=f"{sec}/view.pem", key=f"{sec}/view.key")
+        tls = dict(ca=f"{sec}/ca.pem", cert=f"{sec}/clients/view.pem", key=f"{sec}/clients/view.key")
         print(json.dumps({ep: not opens(config(ep, **(tls if ep.startswith("tls/") else {})))
                           for ep in spec["probe"]}), flush=True)
         return 0
     sec, rogue, robot = spec["security"], spec["rogue"], spec["robot"]
     user, password = open(f"{sec}/users/viewer.cred").read().strip().split(":", 1)
-    ca, cert, key = f"{sec}/ca.pem", f"{sec}/view.pem", f"{sec}/view.key"
+    ca, cert, key = f"{sec}/ca.pem", f"{sec}/clients/view.pem", f"{sec}/clients/view.key"
     result: dict = {"refused": {}, "accepted_viewer": {}}
     for ep in spec["tls_endpoints"]:
         tries = {
@@ -50,8 +50,8 @@ def main() -> int:
             "wrong_password": config(ep, user, password + "x", ca=ca, cert=cert, key=key),
             "unknown_user": config(ep, "mallory", password, ca=ca, cert=cert, key=key),
             "no_client_certificate": config(ep, user, password, ca=ca),
-            "certificate_of_another_ca": config(ep, user, password, ca=ca, cert=f"{rogue}/view.pem",
-                                                key=f"{rogue}/view.key"),
+            "certificate_of_another_ca": config(ep, user, password, ca=ca, cert=f"{rogue}/clients/view.pem",
+                                                key=f"{rogue}/clients/view.key"),
             "plain_tcp": config(ep.replace("tls/", "tcp/"), user, password),
         }
         result["refused"][ep] = {name: not opens(conf) for name, conf in tries.items()}

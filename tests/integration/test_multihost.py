@@ -63,7 +63,7 @@ def _intruder(net, spec: dict, wait: bool = True):
 @pytest.fixture(scope="module")
 def secured(tmp_path_factory):
     out = tmp_path_factory.mktemp("secured")
-    rogue = make_certs(out / "rogue", {"view": []}, ca_name="not the deployment's CA")["view"]["cert"].parent
+    rogue = make_certs(out / "rogue", {"rogue": []}, ca_name="not the deployment's CA", clients=["view"])["ca"]["cert"].parent
     before_root = _root_namespace()
     found: dict = {}
 

@@ -27,7 +27,15 @@ REFUSED_OPEN_BOUND_S = 3.0
 @pytest.fixture(scope="module")
 def certs(tmp_path_factory):
     out = tmp_path_factory.mktemp("certs") / "tls"
-    return out, make_certs(out, {"router": ["10.0.0.5", "fd00::5", "router.lab.example"], "bridge": []})
+    return out, make_certs(out, {"router": ["10.0.0.5", "fd00::5", "router.lab.example"]}, clients=["bridge"])
+
+
+def _pairs(paths):
+    """Every (certificate, key) pair of make_certs's answer: the CA, each router's two, each client's."""
+    for entry in paths.values():
+        yield entry["cert"], entry["key"]
+        if "link_cert" in entry:
+            yield entry["link_cert"], entry["link_key"]
 
 
 def _cert(path):
@@ -39,24 +47,28 @@ def _mode(path):
 
 
 def test_files_paths_and_modes(certs):
-    """The returned paths exist, keys are 0600, certificates 0644, a new directory 0700."""
+    """The returned paths exist, keys are 0600, certificates 0644, new directories 0700."""
     out, paths = certs
-    assert set(paths) == {"ca", "router", "bridge"}
-    for name, pair in paths.items():
-        assert pair == {"cert": out / f"{name}.pem", "key": out / f"{name}.key"}
-        assert _mode(pair["key"]) == 0o600
-        assert _mode(pair["cert"]) == 0o644
-    assert _mode(out) == 0o700
-    assert sorted(p.name for p in out.iterdir()) == sorted(f"{n}.{e}" for n in paths for e in ("pem", "key"))
+    assert set(paths) == {"ca", "router", "clients/bridge"}
+    assert paths["ca"] == {"cert": out / "ca.pem", "key": out / "ca.key"}
+    assert paths["router"] == {"cert": out / "router.pem", "key": out / "router.key",
+                               "link_cert": out / "router.link.pem", "link_key": out / "router.link.key"}
+    assert paths["clients/bridge"] == {"cert": out / "clients" / "bridge.pem", "key": out / "clients" / "bridge.key"}
+    for cert, key in _pairs(paths):
+        assert _mode(key) == 0o600
+        assert _mode(cert) == 0o644
+    assert _mode(out) == 0o700 and _mode(out / "clients") == 0o700
+    assert sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()) == sorted(
+        str(p.relative_to(out)) for pair in _pairs(paths) for p in pair)
 
 
 def test_keys_are_p256_and_match_their_certificates(certs):
     from cryptography.hazmat.primitives.serialization import load_pem_private_key
     _, paths = certs
-    for pair in paths.values():
-        key = load_pem_private_key(pair["key"].read_bytes(), password=None)
+    for cert, key_path in _pairs(paths):
+        key = load_pem_private_key(key_path.read_bytes(), password=None)
         assert isinstance(key, ec.EllipticCurvePrivateKey) and key.curve.name == "secp256r1"
-        assert key.public_key() == _cert(pair["cert"]).public_key()
+        assert key.public_key() == _cert(cert).public_key()
 
 
 def test_ca_is_a_ca(certs):
@@ -73,8 +85,8 @@ def test_host_certificates_chain_to_the_ca(certs):
     """Each host certificate is signed by the CA key (signature checked with the CA public key)."""
     _, paths = certs
     ca = _cert(paths["ca"]["cert"])
-    for host in ("router", "bridge"):
-        cert = _cert(paths[host]["cert"])
+    for path in (paths["router"]["cert"], paths["router"]["link_cert"], paths["clients/bridge"]["cert"]):
+        cert = _cert(path)
         assert cert.issuer == ca.subject
         cert.verify_directly_issued_by(ca)  # raises on a wrong signature or issuer
     other = make_certs(paths["ca"]["cert"].parent.parent / "other", {"x": []})
@@ -82,30 +94,37 @@ def test_host_certificates_chain_to_the_ca(certs):
         _cert(other["x"]["cert"]).verify_directly_issued_by(ca)
 
 
-def test_host_certificate_contents(certs):
-    """CN, SANs (the given ones parsed as IP or DNS, plus the loopback names), both EKUs, CA=false."""
+def _cn(cert) -> str:
+    return cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value
+
+
+def _eku(cert) -> set:
+    return set(cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value)
+
+
+def test_certificate_contents(certs):
+    """A router's listen certificate: CN, SANs (given ones as IP or DNS, plus loopback), serverAuth only;
+    its link certificate and a client's: their own CNs, clientAuth only; none is a CA."""
     _, paths = certs
     router = _cert(paths["router"]["cert"])
-    assert router.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == "router"
+    assert _cn(router) == "router" and _eku(router) == {ExtendedKeyUsageOID.SERVER_AUTH}
     san = router.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
     assert set(san.get_values_for_type(x509.DNSName)) == {"router", "localhost", "router.lab.example"}
     assert set(san.get_values_for_type(x509.IPAddress)) == {ipaddress.ip_address("127.0.0.1"),
                                                            ipaddress.ip_address("10.0.0.5"),
                                                            ipaddress.ip_address("fd00::5")}
-    bridge_san = _cert(paths["bridge"]["cert"]).extensions.get_extension_for_class(x509.SubjectAlternativeName).value
-    assert set(bridge_san.get_values_for_type(x509.DNSName)) == {"bridge", "localhost"}
-    assert bridge_san.get_values_for_type(x509.IPAddress) == [ipaddress.ip_address("127.0.0.1")]
-    for host in ("router", "bridge"):
-        cert = _cert(paths[host]["cert"])
-        eku = cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
-        assert set(eku) == {ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH}
+    link, client = _cert(paths["router"]["link_cert"]), _cert(paths["clients/bridge"]["cert"])
+    assert _cn(link) == "router.router-link" and _eku(link) == {ExtendedKeyUsageOID.CLIENT_AUTH}
+    assert _cn(client) == "bridge.client" and _eku(client) == {ExtendedKeyUsageOID.CLIENT_AUTH}
+    for cert in (router, link, client):
         assert not cert.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
         valid = cert.not_valid_after_utc - cert.not_valid_before_utc
         assert datetime.timedelta(days=825) <= valid <= datetime.timedelta(days=825, minutes=10)
 
 
-def test_webpki_style_verification_as_server_and_as_client(certs):
-    """cryptography's verifier (webpki rules, like rustls) accepts each host cert in both roles."""
+def test_webpki_style_verification_each_kind_on_its_own_side_only(certs):
+    """cryptography's verifier (webpki rules, like rustls): the listen certificate serves its names and
+    cannot be presented by a client; the link and client certificates can, and cannot serve."""
     _, paths = certs
     store = verification.Store([_cert(paths["ca"]["cert"])])
     router = _cert(paths["router"]["cert"])
@@ -117,7 +136,12 @@ def test_webpki_style_verification_as_server_and_as_client(certs):
         builder.build_server_verifier(subject).verify(router, [])
     with pytest.raises(verification.VerificationError):
         builder.build_server_verifier(verification.DNSName("bridge")).verify(router, [])
-    builder.build_client_verifier().verify(_cert(paths["bridge"]["cert"]), [])
+    with pytest.raises(verification.VerificationError):
+        builder.build_client_verifier().verify(router, [])
+    for path in (paths["router"]["link_cert"], paths["clients/bridge"]["cert"]):
+        builder.build_client_verifier().verify(_cert(path), [])
+        with pytest.raises(verification.VerificationError):
+            builder.build_server_verifier(verification.DNSName("localhost")).verify(_cert(path), [])
 
 
 def test_overwrite_is_refused_then_allowed(tmp_path):
@@ -145,6 +169,10 @@ def test_refusal_writes_nothing(tmp_path):
 def test_bad_host_name_is_refused(tmp_path, host):
     with pytest.raises(ClarkeError) as info:
         make_certs(tmp_path / "out", {host: []})
+    assert repr(host) in str(info.value) or host == "ca"
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(ClarkeError) as info:
+        make_certs(tmp_path / "out", {"a": []}, clients=[host])
     assert repr(host) in str(info.value) or host == "ca"
     assert not (tmp_path / "out").exists()
 
@@ -296,8 +324,8 @@ def test_mutual_tls_link_through_a_zenoh_router(certs, tmp_path):
     with zenoh.open(_router_config(paths, port)) as router:
         sub = router.declare_subscriber("clarke/test/**", on_sample)
         try:
-            with zenoh.open(_client_config(port, paths["ca"]["cert"], paths["bridge"]["cert"],
-                                           paths["bridge"]["key"])) as client:
+            with zenoh.open(_client_config(port, paths["ca"]["cert"], paths["clients/bridge"]["cert"],
+                                           paths["clients/bridge"]["key"])) as client:
                 deadline = time.monotonic() + 5
                 while not arrived.is_set() and time.monotonic() < deadline:
                     client.put("clarke/test/tls", b"over mtls")  # until the subscription has propagated
@@ -305,11 +333,14 @@ def test_mutual_tls_link_through_a_zenoh_router(certs, tmp_path):
             assert got and got[0] == ("clarke/test/tls", b"over mtls")
 
             _refused(_client_config(port, paths["ca"]["cert"]))
-            foreign = make_certs(tmp_path / "foreign", {"intruder": []})
-            _refused(_client_config(port, paths["ca"]["cert"], foreign["intruder"]["cert"],
-                                    foreign["intruder"]["key"]))
+            foreign = make_certs(tmp_path / "foreign", {"intruder": []}, clients=["intruder"])
+            _refused(_client_config(port, paths["ca"]["cert"], foreign["clients/intruder"]["cert"],
+                                    foreign["clients/intruder"]["key"]))
+            # a router's listen certificate (serverAuth only) is refused from a client
+            _refused(_client_config(port, paths["ca"]["cert"], paths["router"]["cert"], paths["router"]["key"]))
             # and a client that does not trust the router's CA refuses the router
-            _refused(_client_config(port, foreign["ca"]["cert"], paths["bridge"]["cert"], paths["bridge"]["key"]))
+            _refused(_client_config(port, foreign["ca"]["cert"], paths["clients/bridge"]["cert"],
+                                    paths["clients/bridge"]["key"]))
         finally:
             sub.undeclare()
 
@@ -325,7 +356,8 @@ def test_generated_passwords_authenticate_over_tls(certs, tmp_path):
     router.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(creds["dictionary.txt"])))
 
     def client(user, password):
-        conf = _client_config(port, paths["ca"]["cert"], paths["bridge"]["cert"], paths["bridge"]["key"])
+        conf = _client_config(port, paths["ca"]["cert"], paths["clients/bridge"]["cert"],
+                              paths["clients/bridge"]["key"])
         conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
         conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
         return conf

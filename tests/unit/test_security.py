@@ -44,9 +44,21 @@ def who(message: str, key: str) -> set[str]:
 
 def test_access_is_denied_by_default_and_every_role_is_a_user():
     assert ACL["enabled"] is True and ACL["default_permission"] == "deny"
-    assert {s["id"] for s in ACL["subjects"]} == set(ROLES) | {"routers"}
-    assert next(s for s in ACL["subjects"] if s["id"] == "routers") == {"id": "routers",
-                                                                         "cert_common_names": ["robot", "ops"]}
+    assert {s["id"] for s in ACL["subjects"]} == set(ROLES) | {"router-dialled", "router-dialling"}
+
+
+def test_a_router_certificate_alone_never_grants_router_rights():
+    """Router links are trusted by the listen certificates' CNs (serverAuth only: no client can present
+    one), or by a link certificate's CN together with the router's user; every other subject is a user."""
+    subjects = {s["id"]: s for s in ACL["subjects"]}
+    assert subjects["router-dialled"] == {"id": "router-dialled", "cert_common_names": ["robot", "ops"]}
+    assert subjects["router-dialling"] == {"id": "router-dialling", "usernames": ["router"],
+                                           "cert_common_names": ["robot.router-link", "ops.router-link"]}
+    for sid, subject in subjects.items():
+        if sid not in ("router-dialled", "router-dialling"):
+            assert subject == {"id": sid, "usernames": [sid]}
+    policy = next(p for p in ACL["policies"] if p["id"] == "routers")
+    assert policy == {"id": "routers", "rules": ["routers"], "subjects": ["router-dialled", "router-dialling"]}
 
 
 def test_only_the_role_that_owns_a_kind_may_put_it():
@@ -92,13 +104,13 @@ def test_tokens_and_stats_only_under_the_roles_own_name():
 def test_routers_trust_each_other_on_the_robots_keys_only():
     rule = next(r for r in ACL["rules"] if r["id"] == "routers")
     assert rule["key_exprs"] == ["clarke/demo/**"] and set(rule["flows"]) == {"ingress", "egress"}
-    assert "routers" not in {s["id"] for s in acl("demo", [])["subjects"]}
+    assert {s["id"] for s in acl("demo", [])["subjects"]} == set(ROLES)
 
 
 @pytest.fixture(scope="module")
 def material(tmp_path_factory):
     folder = tmp_path_factory.mktemp("sec")
-    make_certs(folder, {"robot": []})
+    make_certs(folder, {"robot": []}, clients=["view"])
     make_credentials(folder, list(ROLES))
     return folder
 
@@ -155,7 +167,37 @@ def test_a_router_gets_the_users_the_access_control_and_mutual_tls(material):
     assert out["transport/auth/usrpwd/dictionary_file"].endswith("dictionary.txt")
     assert out["transport/link/tls/enable_mtls"] is True
     assert out["transport/link/tls/listen_certificate"].endswith("robot.pem")
+    assert "transport/link/tls/connect_certificate" not in out    # it dials no router
     assert "mode" not in out
+
+
+def test_a_router_dials_with_its_link_certificate_and_listens_with_its_listen_certificate(material):
+    s = on(material, security_dictionary_file=str(material / "users/dictionary.txt"),
+           security_credentials_file=str(material / "users/router.cred"), security_routers=("robot",),
+           zenoh_listen=("tls/127.0.0.1:7449",), zenoh_router_connect=("tls/127.0.0.1:7448",),
+           security_ca_file=str(material / "ca.pem"), security_cert_file=str(material / "robot.pem"),
+           security_key_file=str(material / "robot.key"))
+    with pytest.raises(ConfigError, match="needs security_link_cert_file, security_link_key_file"):
+        session_security(s, "router", "demo")
+    s = replace(s, security_link_cert_file=str(material / "robot.link.pem"),
+                security_link_key_file=str(material / "robot.link.key"))
+    out = session_security(s, "router", "demo")
+    assert out["transport/link/tls/listen_certificate"].endswith("robot.pem")
+    assert out["transport/link/tls/connect_certificate"].endswith("robot.link.pem")
+    assert out["transport/link/tls/connect_private_key"].endswith("robot.link.key")
+    dial_only = session_security(replace(s, zenoh_listen=("tcp/127.0.0.1:7447",), security_cert_file=None,
+                                         security_key_file=None), "router", "demo")
+    assert "transport/link/tls/listen_certificate" not in dial_only
+    assert dial_only["transport/link/tls/connect_certificate"].endswith("robot.link.pem")
+
+
+def test_a_client_over_tls_presents_its_client_certificate(material):
+    s = on(material, security_credentials_file=str(material / "users/viewer.cred"), zenoh_connect=("tls/127.0.0.1:7448",),
+           security_ca_file=str(material / "ca.pem"), security_cert_file=str(material / "clients/view.pem"),
+           security_key_file=str(material / "clients/view.key"))
+    out = session_security(s, "viewer", "demo")
+    assert out["transport/link/tls/connect_certificate"].endswith("clients/view.pem")
+    assert "transport/link/tls/listen_certificate" not in out
 
 
 def test_the_docs_print_the_role_table():
