@@ -90,6 +90,7 @@ class Settings:
     bus_protocol: str = "clarke"              # "clarke" (docs/can-protocol.md) or "canopen" (CiA 402, docs/canopen.md)
     canopen_startup_timeout_s: float = 10.0   # CANopen: boot-ups, and each drive's way to operation enabled
     canopen_sdo_timeout_s: float = 0.5        # CANopen: one SDO answer
+    canopen_foreign_fault: bool = True        # CANopen: a foreign SYNC, NMT or RPDO, or an extra TPDO, faults the robot
     sim_drive_faults: str = ""                # drive-sim: a fault request (JSON, as the faults queryable) at start
     can_interface: str = "virtual"            # "virtual" (in-process, simulated bus embedded) or "socketcan"
     can_channel: str = "vcan0"
@@ -112,6 +113,7 @@ class Settings:
     viewer_scene_rate_hz: float = 30.0        # viewer: at most this many 3D scenes per second
     realtime_priority: int = 0                # > 0: SCHED_FIFO priority of the control threads (Linux)
     log_level: str = "INFO"
+    log_interval_s: float = 10.0              # log lines per kind: the first, then one with a count per interval
 
     def segment_indices(self, count: int) -> list[int]:
         """Parse ``segments`` ("all", "2", "0-3", "0,2-3") against a robot with ``count`` segments."""
@@ -170,6 +172,7 @@ FLOAT_RANGES = {
     "canopen_sdo_timeout_s": (0.0, 60.0, True),
     "demo_start_timeout_s": (0.0, 3600.0, True),
     "viewer_scene_rate_hz": (0.0, 1000.0, True),
+    "log_interval_s": (0.1, 3600.0, False),
 }
 #: Ranges ``(low, high)`` of the integer settings (``None``: unbounded).
 INT_RANGES = {"planner_seed": (0, MAX_SEED), "plant_seed": (0, MAX_SEED), "encoder_n": (3, 256),

@@ -53,7 +53,8 @@ class CanopenBridge(Bridge):
         self.master = CanopenMaster(bus, self.drives, self.sample_time_s, settings.heartbeat_period_s,
                                     on_position=self._on_position, on_heartbeat=self._on_heartbeat,
                                     on_fault=self._on_fault, stats=svc.stats,
-                                    sdo_timeout_s=settings.canopen_sdo_timeout_s)
+                                    sdo_timeout_s=settings.canopen_sdo_timeout_s,
+                                    fault_on_foreign=settings.canopen_foreign_fault)
         self._reported_silent: set[tuple[int, int]] = set()
         self._next_heartbeat_s = 0.0
         self.rx_lag_s = 0.0

@@ -28,7 +28,11 @@ with TPDO1; each answer gives the joint's position to ``on_position``. A drive w
 the previous SYNC has not been read yet gets no RPDO1 in that cycle (its statusword may be stale).
 
 Supervision: a drive whose statusword shows Fault (bit 3) or a following error (bit 13), a
-heartbeat timeout, or a boot-up message during the run (a reboot) faults the robot: every
+heartbeat timeout, a heartbeat that reports an NMT state other than operational (a stopped or
+pre-operational drive sends no PDOs), a boot-up message during the run (a reboot), or a frame
+that only a second master or a babbling node would send (:mod:`robot_bridge.canopen_watch`:
+a SYNC, NMT command or RPDO to its drives that the master did not send, more TPDOs than SYNCs;
+``fault_on_foreign``, default on) faults the robot: every
 drive still enabled gets Quick stop (controlword 0x0002, target = its actual position) at
 once, only once, and no RPDO goes to a drive that is not in Operation enabled. EMCY frames are
 decoded and counted. :meth:`CanopenMaster.reset_faults` is the only way back: a fault-reset
@@ -42,6 +46,7 @@ import logging
 import struct
 import threading
 import time
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from importlib import resources
 
@@ -54,6 +59,7 @@ from common.errors import ClarkeError
 from . import cia402
 from .bus import BusError, CanBus
 from .can_ids import Frame
+from .canopen_watch import FOREIGN_TEXT, BusWatch, drive_seen, tpdo_window
 
 log = logging.getLogger(__name__)
 
@@ -114,9 +120,10 @@ class Drive:
         self.joint, self.node = joint, node
         self.state: cia402.State | None = None   # as its latest statusword (TPDO or SDO) says
         self.nmt: int | None = None              # NMT state of its latest heartbeat
+        self.nmt_rx_s = 0.0                      # bus time of its latest heartbeat (0: none yet)
         self.actual_counts: int | None = None
         self.target_counts: int | None = None
-        self.status_rx_s = 0.0                   # bus time of its latest TPDO1 (0: none yet)
+        self.status_rx_s = 0.0                   # bus time of its latest statusword (TPDO1 or SDO; 0: none yet)
         self.enabled = False                # brought to operation enabled by the master, not stopped since
         self.needs_config = False           # rebooted: configure again before enabling
         self.rpdo_cob_id = cia402.RPDO1_BASE + joint.node_id
@@ -142,9 +149,11 @@ class CanopenMaster:
 
     def __init__(self, bus: CanBus, drives: list[JointDrive], sample_time_s: float, heartbeat_period_s: float,
                  on_position=None, on_heartbeat=None, on_fault=None, stats=None, eds: str | None = None,
-                 sdo_timeout_s: float = 0.5):
+                 sdo_timeout_s: float = 0.5, fault_on_foreign: bool = True):
         """``on_position(key, metres, rx_s)``, ``on_heartbeat(key, monotonic_s)`` and
-        ``on_fault(key, reason)`` are called from the receive thread; ``stats`` counts events."""
+        ``on_fault(key, reason)`` (key None: the bus, not one drive) are called from the receive
+        thread; ``stats`` counts events. ``fault_on_foreign``: a foreign frame (a second master,
+        a babbling node) faults the robot; off, it is only counted and logged once per kind."""
         self.sample_time_s, self.heartbeat_period_s = sample_time_s, heartbeat_period_s
         self.on_position = on_position or (lambda key, m, t: None)
         self.on_heartbeat = on_heartbeat or (lambda key, t: None)
@@ -167,6 +176,10 @@ class CanopenMaster:
             self.network.subscribe(cia402.HEARTBEAT_BASE + joint.node_id,
                                    lambda can_id, data, ts, d=drive: self._on_heartbeat(d, data, ts))
         self._by_key = {d.key: d for d in self.drives.values()}
+        self.fault_on_foreign = fault_on_foreign
+        self.watch = BusWatch(self.drives, MASTER_NODE_ID, tpdo_window(sample_time_s, heartbeat_period_s))
+        # Wall times of the latest SYNCs: a statusword older than the oldest is no longer current.
+        self._sync_times: deque[float] = deque(maxlen=self.watch.window)
         if MASTER_NODE_ID in self.drives:
             raise StartupError(f"node id {MASTER_NODE_ID} is the bridge's own (its heartbeat); give "
                                f"{self.drives[MASTER_NODE_ID].name} another node id in [segments.drives]")
@@ -191,13 +204,18 @@ class CanopenMaster:
         if frame.is_extended_id:
             self._count("events", "foreign_frame")
             return
+        kind = self.watch.frame(frame.arbitration_id)
+        if kind is not None:   # only this master may send it: nothing for canopen to act on
+            self._foreign(kind, frame.arbitration_id,
+                          self.drives.get(frame.arbitration_id - cia402.RPDO1_BASE) if kind == "foreign_rpdo" else None)
+            return
         self.network.notify(frame.arbitration_id, frame.data, rx_s)
 
     # ------------------------------------------------------------ receive side
     def _on_heartbeat(self, drive: Drive, data: bytes, timestamp: float = 0.0) -> None:
         if not data:
             return
-        drive.nmt = data[0]
+        drive.nmt, drive.nmt_rx_s = data[0], timestamp or time.time()
         # When it was on the bus, on the monotonic clock (the frame's receive stamp is wall time).
         # A boot-up message counts as heard too: the drive's next heartbeat follows it by a
         # whole period, and the last one before the reboot may be a period older still.
@@ -218,6 +236,8 @@ class CanopenMaster:
         if len(data) != PDO_LAYOUT.size:
             self._count("rejected", "tpdo_length")
             return
+        if self.watch.tpdo(drive.joint.node_id):   # more TPDOs than SYNCs: a babbling node, a second master
+            self._foreign("extra_tpdo", cia402.TPDO1_BASE + drive.joint.node_id, drive)
         statusword, counts = PDO_LAYOUT.unpack_from(data)
         state = cia402.state_of(statusword)
         drive.actual_counts = counts
@@ -247,16 +267,31 @@ class CanopenMaster:
         if drive is not None and self.started:
             self._fault(drive, "heartbeat")
 
-    def _fault(self, drive: Drive, reason: str) -> None:
+    def _foreign(self, kind: str, cob_id: int, drive: Drive | None = None) -> None:
+        """A frame that only a second master or a babbling node sends (counted): a fault of the
+        drive it concerns, or of ``bus``, when ``fault_on_foreign`` and the drives run."""
+        self._count("events", kind)
+        what = f"{FOREIGN_TEXT[kind]} (COB-ID 0x{cob_id:03X})"
+        if self.fault_on_foreign and self.started:
+            self._fault(drive, kind, what)
+        elif self.watch.counts[kind] == 1:
+            log.error("CANopen: %s on the bus: a second master or a babbling node? Not a fault (%s)", what,
+                      "fault_on_foreign is off" if self.started else "during start-up")
+
+    def _fault(self, drive: Drive | None, reason: str, what: str = "") -> None:
+        """Fault ``drive`` (None: the bus, named ``bus``) for ``reason``: quick stop of every drive, once."""
+        name = drive.joint.name if drive is not None else "bus"
         with self.lock:
-            new = drive.joint.name not in self.faults
-            self.faults.setdefault(drive.joint.name, reason)
-            drive.enabled = False         # the faulted drive itself gets nothing more
+            new = name not in self.faults
+            self.faults.setdefault(name, reason)
+            if drive is not None:
+                drive.enabled = False     # the faulted drive itself gets nothing more
         if new:
             self._count("events", f"fault_{reason}")
-            log.error("drive %s: %s: quick stop of every drive", drive.name, reason.replace("_", " "))
+            log.error("%s: %s: quick stop of every drive", f"drive {drive.name}" if drive is not None else "CANopen bus",
+                      what or reason.replace("_", " "))
             self.quick_stop_all()
-            self.on_fault(drive.key, reason)
+            self.on_fault(drive.key if drive is not None else None, reason)
 
     def quick_stop_all(self) -> None:
         """Quick stop now, not at the next cycle: an RPDO1 with controlword 0x0002 and the actual
@@ -302,6 +337,8 @@ class CanopenMaster:
                     return
         try:
             self.last_sync_s = time.time()
+            self._sync_times.append(self.last_sync_s)
+            self.watch.sync_sent()    # before it goes out: the answers may be read before transmit returns
             self.network.sync.transmit()
             self.sync_sent += 1
         except BusError:
@@ -443,7 +480,7 @@ class CanopenMaster:
                 self._write(drive, cia402.CONTROLWORD, 0, cia402.TOWARDS_ENABLED[state])
             time.sleep(0.002)
             state = cia402.state_of(self._read(drive, cia402.STATUSWORD))
-        drive.state = state
+        drive.state, drive.status_rx_s = state, time.time()
         drive.enabled = True
 
     # ------------------------------------------------------------ recovery
@@ -486,11 +523,22 @@ class CanopenMaster:
             return [f"fault:{name}" for name in sorted(self.faults)]
 
     def detail(self) -> dict:
-        """Per-drive state, faults with reasons, the latest EMCY frames, SYNC count, RPDOs held back."""
+        """Per-drive state as last seen, faults with reasons, the latest EMCY frames, SYNC count,
+        RPDOs held back, foreign frames.
+
+        ``drives``: per drive its CiA 402 state while it is current, else ``unknown since <t>``
+        (:func:`drive_seen`); ``seen``: per drive the NMT state of its latest heartbeat and the
+        CiA 402 state of its latest statusword, each with its bus time (s since the epoch)."""
+        oldest = self._sync_times[0] if len(self._sync_times) == self._sync_times.maxlen else 0.0
+        seen = {d.joint.name: drive_seen(d, oldest) for d in self.drives.values()}
         with self.lock:
-            return {"drives": {d.joint.name: d.state.value if d.state else None for d in self.drives.values()},
+            return {"drives": {name: v["text"] for name, v in seen.items()},
+                    "seen": {name: {k: v for k, v in s.items() if k != "text"} for name, s in seen.items()},
                     "faults": dict(self.faults), "emcy": list(self.emcy), "sync_sent": self.sync_sent,
-                    "rpdo_held_stale_status": self.held_stale}
+                    "rpdo_held_stale_status": self.held_stale,
+                    "foreign": {"counts": {k: n for k, n in self.watch.counts.items() if n},
+                                "last": ({"kind": self.watch.last[0], "cob_id": f"0x{self.watch.last[1]:03X}"}
+                                         if self.watch.last else None)}}
 
 
 def _interpolation_period(sample_time_s: float) -> tuple[int, int]:

@@ -54,6 +54,8 @@ EMCY_BASE, TPDO1_BASE, RPDO1_BASE = 0x080, 0x180, 0x200
 SDO_TX_BASE, SDO_RX_BASE, HEARTBEAT_BASE = 0x580, 0x600, 0x700
 #: NMT states as a heartbeat reports them.
 NMT_BOOTUP, NMT_STOPPED, NMT_OPERATIONAL, NMT_PRE_OPERATIONAL = 0x00, 0x04, 0x05, 0x7F
+NMT_NAMES = {NMT_BOOTUP: "initialising", NMT_STOPPED: "stopped", NMT_OPERATIONAL: "operational",
+             NMT_PRE_OPERATIONAL: "pre-operational"}
 
 # Controlword commands.
 CW_DISABLE_VOLTAGE = 0x0000
