@@ -108,16 +108,17 @@ class BusWatch:
 
 
 #: How a foreign frame is named in a fault's log line.
-FOREIGN_TEXT = {"foreign_sync": "a SYNC the master did not send", "foreign_nmt": "an NMT command the master did not send",
+FOREIGN_TEXT = {"foreign_sync": "a SYNC the master did not send",
+                "foreign_nmt": "an NMT command the master did not send",
                 "foreign_rpdo": "an RPDO to its drive the master did not send",
                 "master_id": "a heartbeat with the master's own node id",
                 "extra_tpdo": "a TPDO1 with no SYNC left to answer (two for one SYNC)"}
 
 
 def drive_seen(drive, oldest_sync_s: float) -> dict:
-    """The states ``drive`` (a :class:`robot_bridge.canopen_master.Drive`) was last seen in: ``nmt`` and ``nmt_seen`` (latest heartbeat),
-    ``cia402`` and ``cia402_seen`` (latest statusword), bus times in s since the epoch (None:
-    never), ``current`` and ``text``.
+    """The states ``drive`` (a :class:`robot_bridge.canopen_master.Drive`) was last seen in:
+    ``nmt`` and ``nmt_seen`` (latest heartbeat), ``cia402`` and ``cia402_seen`` (latest
+    statusword), bus times in s since the epoch (None: never), ``current`` and ``text``.
 
     The CiA 402 state is current while the drive's NMT state lets it send PDOs (operational, or
     no heartbeat since the statusword) and its statusword is newer than ``oldest_sync_s`` (the
