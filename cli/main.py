@@ -224,6 +224,8 @@ def cmd_run(args) -> int:
         if getattr(settings, name):
             _check_writable(getattr(settings, name), setting_origin(name, cli))
     logging.getLogger().setLevel(settings.log_level.upper())
+    from services import log_limit
+    log_limit.set_interval(settings.log_interval_s)
     module = importlib.import_module(_SERVICE_MODULES.get(args.service, "services." + args.service.replace("-", "_")))
     return module.main(robot, settings)
 

@@ -206,3 +206,24 @@ def test_configure_puts_the_limit_on_the_processs_one_handler(capsys):
     finally:
         root.handlers[:], _ = saved
         root.setLevel(saved[1])
+
+
+def test_log_interval_s_is_a_setting_with_its_range():
+    from common.config import load_settings
+    from common.errors import ConfigError
+
+    settings, _ = load_settings(environ={"CLARKE_LOG_INTERVAL_S": "2.5"})
+    assert settings.log_interval_s == 2.5
+    for bad in ("0.01", "1e5", "nan"):
+        with pytest.raises(ConfigError, match=r"log_interval_s \(CLARKE_LOG_INTERVAL_S\)"):
+            load_settings(environ={"CLARKE_LOG_INTERVAL_S": bad})
+
+
+def test_set_interval_changes_the_processs_limiter():
+    handler = logging.StreamHandler(io.StringIO())
+    try:
+        limiter = log_limit.install(handler, 10.0)
+        log_limit.set_interval(0.5)
+        assert limiter.interval_s == 0.5 and log_limit.active() is limiter
+    finally:
+        log_limit.install(handler, log_limit.DEFAULT_INTERVAL_S)
