@@ -114,7 +114,6 @@ class Settings:
     realtime_priority: int = 0                # > 0: SCHED_FIFO priority of the control threads (Linux)
     log_level: str = "INFO"
     log_interval_s: float = 10.0              # log lines per kind: the first, then one with a count per interval
-    log_interval_s: float = 10.0              # log lines per kind: the first, then one with a count per interval
 
     def segment_indices(self, count: int) -> list[int]:
         """Parse ``segments`` ("all", "2", "0-3", "0,2-3") against a robot with ``count`` segments."""
@@ -173,7 +172,6 @@ FLOAT_RANGES = {
     "canopen_sdo_timeout_s": (0.0, 60.0, True),
     "demo_start_timeout_s": (0.0, 3600.0, True),
     "viewer_scene_rate_hz": (0.0, 1000.0, True),
-    "log_interval_s": (0.1, 3600.0, False),
     "log_interval_s": (0.1, 3600.0, False),
 }
 #: Ranges ``(low, high)`` of the integer settings (``None``: unbounded).
