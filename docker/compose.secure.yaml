@@ -15,9 +15,9 @@
 #    others may read, so chown (not chmod) these to 10001; operator.cred and viewer.cred stay
 #    yours, for the tools on the host:
 #
-#      cd docker/secrets && sudo chown 10001:10001 robot.key ops.key users/dictionary.txt \
-#          users/router.cred users/recorder.cred users/bridge.cred users/controller.cred \
-#          users/trajectory.cred users/planner.cred
+#      cd docker/secrets && sudo chown 10001:10001 robot.key robot.link.key ops.key ops.link.key \
+#          users/dictionary.txt users/router.cred users/recorder.cred users/bridge.cred \
+#          users/controller.cred users/trajectory.cred users/planner.cred
 #
 # 3. Run, and use it from the host as the operator (every role may list the live services):
 #
@@ -27,8 +27,11 @@
 #      bin/clarke goto --bend 0 1.0 0.5 --bend 1 0.6 2.0
 #      docker compose -f docker/compose.secure.yaml down
 #
-# Each service is given only its own .cred file, the router also the users' dictionary and this
-# host's certificate and key (its TLS listener for another router, below). Host networking,
+# Each service is given only its own .cred file and no certificate or key: it reaches the router on
+# loopback with its password. The router also gets the users' dictionary, the CA and this host's
+# router certificates: the listen pair (robot.pem: its TLS listener for another router, below)
+# and the link pair (robot.link.pem: what it presents dialling another router). No other container
+# holds a router's key (docs/security.md, "Which files each process gets"). Host networking,
 # loopback endpoints, multicast scouting off, as in compose.yaml; the health check
 # (`clarke health`) runs with the service's own credentials.
 #
@@ -72,8 +75,10 @@ services:
       CLARKE_SECURITY_CA_FILE: /run/secrets/ca
       CLARKE_SECURITY_CERT_FILE: /run/secrets/host_cert
       CLARKE_SECURITY_KEY_FILE: /run/secrets/host_key
+      CLARKE_SECURITY_LINK_CERT_FILE: /run/secrets/link_cert
+      CLARKE_SECURITY_LINK_KEY_FILE: /run/secrets/link_key
       CLARKE_SECURITY_ROUTERS: ${CLARKE_SECURITY_ROUTERS:-robot,ops}
-    secrets: [router_cred, dictionary, ca, host_cert, host_key]
+    secrets: [router_cred, dictionary, ca, host_cert, host_key, link_cert, link_key]
 
   recorder:
     <<: *clarke
@@ -139,6 +144,8 @@ secrets:
   ca: {file: "${CLARKE_SECRETS_DIR:-./secrets}/ca.pem"}
   host_cert: {file: "${CLARKE_SECRETS_DIR:-./secrets}/robot.pem"}
   host_key: {file: "${CLARKE_SECRETS_DIR:-./secrets}/robot.key"}
+  link_cert: {file: "${CLARKE_SECRETS_DIR:-./secrets}/robot.link.pem"}
+  link_key: {file: "${CLARKE_SECRETS_DIR:-./secrets}/robot.link.key"}
 
 volumes:
   recordings:

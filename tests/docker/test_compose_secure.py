@@ -37,10 +37,11 @@ GOALS = {0: (0.7, -1.0), 1: (1.0, 1.5), 2: (0.5, 2.5), 3: (0.9, 0.2)}   # bend p
 SERVICES = ("router", "recorder", "bridge", "controller", "trajectory", "planner")
 CONTAINER_UID = 10001                                                 # USER clarke of docker/Dockerfile
 # What the containers read (compose secrets): handed to CONTAINER_UID, mode 0600 kept.
-PRIVATE = [f"users/{s}.cred" for s in SERVICES] + ["users/dictionary.txt", "robot.key", "ops.key"]
+PRIVATE = [f"users/{s}.cred" for s in SERVICES] + ["users/dictionary.txt", "robot.key", "ops.key", "robot.link.key",
+                                                    "ops.link.key"]
 # What each container must find in /run/secrets, and nothing else.
 SECRETS = {s: {f"{s}_cred"} for s in SERVICES}
-SECRETS["router"] = {"router_cred", "dictionary", "ca", "host_cert", "host_key"}
+SECRETS["router"] = {"router_cred", "dictionary", "ca", "host_cert", "host_key", "link_cert", "link_key"}
 
 
 def _chown(folder: Path, names: list[str], uid: int, gid: int) -> None:
@@ -95,7 +96,7 @@ def _require_docker() -> None:
 
 def _make_secrets(folder: Path) -> Path:
     """What `clarke certs --out folder` writes (certificates naming 127.0.0.1), chowned as compose.secure.yaml says."""
-    make_certs(folder, {"robot": [], "ops": [], "view": []}, overwrite=True)
+    make_certs(folder, {"robot": [], "ops": []}, overwrite=True, clients=["view"])
     make_credentials(folder, list(ROLES), overwrite=True)
     _chown(folder, PRIVATE, CONTAINER_UID, CONTAINER_UID)
     return folder
@@ -239,7 +240,7 @@ def test_each_container_holds_only_its_own_secrets_readable_by_its_user_alone(sy
     for service, files in seen.items():
         assert set(files) == SECRETS[service], service
         for name, (mode, owner) in files.items():
-            if name in ("ca", "host_cert"):      # certificates: public, mode 0644 of make_certs
+            if name in ("ca", "host_cert", "link_cert"):      # certificates: public, mode 0644 of make_certs
                 assert mode == "644", (service, name, mode)
             else:
                 assert (mode, owner) == ("600", f"{CONTAINER_UID}:{CONTAINER_UID}"), (service, name, mode, owner)
