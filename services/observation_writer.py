@@ -258,7 +258,7 @@ class GuardedStreamHandler(logging.StreamHandler):
             text = self._resumed_line() + text
         try:
             self._write(text)
-        except WRITE_ERRORS:
+        except Exception:   # noqa: BLE001 -- a write error degrades (handleError); anything else as logging does
             self.handleError(record)
             return
         self.guard.succeeded()
@@ -307,6 +307,8 @@ class GuardedStreamHandler(logging.StreamHandler):
 
     def _write(self, text: str) -> None:
         stream = self.stream
+        if stream is None:          # the process started with stderr closed (sys.stderr is None)
+            raise ValueError("I/O operation on closed file: stderr is closed")
         try:
             fd = stream.fileno()
         except (AttributeError, OSError, ValueError):

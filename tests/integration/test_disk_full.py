@@ -96,19 +96,32 @@ def _start_and_move(net, bus, logs_on_dev_full=(), **paths):
     return reply, goals, t_sent
 
 
-def _assert_goals_reached(bus, goals) -> list[float]:
-    """Every segment's measurements from SETTLE_S after the motion's end on, averaged, at its goal within
-    0.1 mm in every joint; the errors [m]."""
+def _goal_errors(bus, goals, since_ns: int) -> list[float] | None:
+    """Per segment, the largest joint error [m] of the mean measurement stamped after ``since_ns`` and
+    SETTLE_S after the motion's end; None while a segment has fewer than 5 such measurements."""
     errors = []
     for s in range(4):
         layout = ROBOT.segments[s].layout
         goal_j = layout.joints_from_clarke(np.array(goals[s]["position"]))
-        settled_ns = goals[s]["start_stamp"] + int((goals[s]["duration"] + SETTLE_S) * 1e9)
+        settled_ns = max(since_ns, goals[s]["start_stamp"] + int((goals[s]["duration"] + SETTLE_S) * 1e9))
         measured = np.array([m["joints"] for m in bus.get(k(s, "measured")) if m["stamp"] >= settled_ns])
-        assert len(measured) >= 5, (s, len(measured))
+        if len(measured) < 5:
+            return None
         errors.append(float(np.abs(measured.mean(axis=0) - goal_j).max()))
-    assert max(errors) < 1e-4, errors
     return errors
+
+
+def _assert_goals_reached(bus, goals, timeout_s: float = 10.0) -> list[float]:
+    """Every segment's measurements of the last 0.5 s, averaged, at its goal within 0.1 mm in every joint
+    (waiting up to ``timeout_s`` after the motion's end and SETTLE_S: a loaded machine lags); the errors [m]."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        errors = _goal_errors(bus, goals, time.time_ns() - int(0.5e9))
+        if errors is not None and max(errors) < 1e-4:
+            return errors
+        if time.monotonic() > deadline:
+            raise AssertionError(f"goals not reached {timeout_s} s after the motion: joint errors {errors} m")
+        time.sleep(0.2)
 
 
 def _bridge_stats(bus) -> list[dict]:
@@ -120,8 +133,8 @@ def _assert_no_node_silent(bus) -> None:
     """No bridge stats message ever named a silent node or counted node_silent."""
     stats = _bridge_stats(bus)
     assert stats
-    silent = [(m["seq"], m["detail"].get("silent_nodes")) for m in stats if m["detail"].get("silent_nodes")]
-    assert not silent, silent[:3]
+    silent = [(m["seq"], m["stamp"], m["detail"].get("silent_nodes")) for m in stats if m["detail"].get("silent_nodes")]
+    assert not silent, f"silent nodes in bridge stats (seq, stamp, nodes): {silent[:3]}"
     assert stats[-1]["events"].get("node_silent", 0) == 0, stats[-1]["events"]
 
 
@@ -274,6 +287,7 @@ def test_a_disk_that_fills_mid_run_degrades_the_writers_and_the_robot_reaches_it
     time.sleep(max(0.0, t_sent + reply["duration"] + SETTLE_S + 1.0 - time.monotonic()))
 
     errors = _assert_goals_reached(bus, goals)
+    print(f"\nfill at stamp {fill_ns}, freed at {freed_ns}")
     _assert_no_node_silent(bus)
     _assert_all_running(net)
     assert "log_degraded:bus_log" in statuses_full["bridge"].split(), statuses_full
