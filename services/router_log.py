@@ -24,6 +24,7 @@ message kind. The counts go into the router's stats (``detail["refused"]``,
 
 from __future__ import annotations
 
+import fcntl
 import os
 import re
 import threading
@@ -114,25 +115,46 @@ class ZenohLogCounter:
         self._thread: threading.Thread | None = None
 
     def start(self) -> "ZenohLogCounter":
-        """Point fd 1 at a pipe read by a daemon thread; the old fd 1 receives what is not counted."""
-        read, write = os.pipe()
-        self._saved = os.dup(1)
+        """Point fd 1 at a pipe read by a daemon thread; the old fd 1 receives what is not counted.
+
+        Both ends of the pipe are moved above fd 2 first: with fd 1 closed at start (``clarke run
+        router >&-``) ``os.pipe`` would hand out fd 1 itself, and the ``dup2`` below would close
+        the read end under the reader. A closed fd 1 has nothing to pass lines on to: they are
+        counted, or dropped.
+        """
+        read, write = (self._above_stdio(fd) for fd in os.pipe())
+        try:
+            self._saved = os.dup(1)
+        except OSError:         # fd 1 closed
+            self._saved = None
         os.dup2(write, 1)
         os.close(write)
         self._thread = threading.Thread(target=self._read, args=(read,), name="zenoh-log", daemon=True)
         self._thread.start()
         return self
 
+    @staticmethod
+    def _above_stdio(fd: int) -> int:
+        """``fd`` moved to the lowest free descriptor above 2 (close-on-exec), the original closed."""
+        if fd > 2:
+            return fd
+        moved = fcntl.fcntl(fd, fcntl.F_DUPFD_CLOEXEC, 3)
+        os.close(fd)
+        return moved
+
     def _read(self, fd: int) -> None:
-        with open(fd, "rb", buffering=0) as pipe:
-            pending = b""
-            while chunk := pipe.read(65536):
-                pending += chunk
-                *lines, pending = pending.split(b"\n")
-                for raw in lines:
-                    self.feed(raw + b"\n")
-            if pending:
-                self.feed(pending)
+        try:
+            with open(fd, "rb", buffering=0) as pipe:
+                pending = b""
+                while chunk := pipe.read(65536):
+                    pending += chunk
+                    *lines, pending = pending.split(b"\n")
+                    for raw in lines:
+                        self.feed(raw + b"\n")
+                if pending:
+                    self.feed(pending)
+        except OSError:     # the pipe went away under the reader: nothing more to count
+            pass
 
     def feed(self, raw: bytes) -> None:
         """Count one line, or pass it on to the saved fd 1."""
@@ -164,11 +186,15 @@ class ZenohLogCounter:
                     "denied": {u: dict(c) for u, c in self.denied.items()}}
 
     def close(self) -> None:
-        """Point fd 1 back where it was; the reader ends when the pipe's last writer is gone."""
-        if self._saved is None:
+        """Point fd 1 back where it was (closed again if it was closed); the reader ends with the pipe's last writer."""
+        if self._thread is None:
             return
-        os.dup2(self._saved, 1)
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
+        if self._saved is not None:
+            os.dup2(self._saved, 1)
+        else:
+            os.close(1)
+        self._thread.join(timeout=1.0)
+        self._thread = None
         saved, self._saved = self._saved, None
-        os.close(saved)
+        if saved is not None:
+            os.close(saved)
