@@ -120,7 +120,9 @@ def _assert_goals_reached(bus, goals, timeout_s: float = 10.0) -> list[float]:
         if errors is not None and max(errors) < 1e-4:
             return errors
         if time.monotonic() > deadline:
-            raise AssertionError(f"goals not reached {timeout_s} s after the motion: joint errors {errors} m")
+            state = {name: (_status(bus, name), (bus.stats("demo", name) or {}).get("events"))
+                     for name in ("bridge", "controller", "trajectory")}
+            raise AssertionError(f"goals not reached {timeout_s} s after the motion: joint errors {errors} m; {state}")
         time.sleep(0.2)
 
 

@@ -419,3 +419,14 @@ def test_a_service_that_logs_nothing_more_gets_its_status_back_when_stderr_works
     assert stats.snapshot()["status"] == "starting" and stats.dropped == {"log_write_failed:service_log": 1}
     assert path.read_text() == "service_log: 1 lines dropped after ENOSPC (stderr could not be written); writing again\n"
     stream.close()
+
+
+def test_a_process_started_with_stderr_closed_counts_its_lines_instead_of_raising():
+    """sys.stderr is None when fd 2 was closed at start: a record is dropped and counted, nothing raises."""
+    handler = GuardedStreamHandler(io.StringIO(), register=False, retry_thread=False)
+    handler.stream = None
+    stats = Stats()
+    handler.guard.add_stats(stats)
+    _logger(handler).warning("nowhere to go")
+    assert stats.snapshot()["status"] == "starting log_degraded:service_log"
+    assert stats.dropped == {"log_write_failed:service_log": 1} and handler.guard.reason == "closed"
