@@ -68,7 +68,10 @@ def classify(line: str, state: LogState) -> tuple[str, str] | None:
         for text, reason in _REFUSED:
             if text in line:
                 return "refused", reason
-        return None
+        # Any other line of that target, which DEFAULT_FILTER raised to DEBUG, is a link that failed
+        # before it was established ("Read error on TCP link": a port scan, garbage bytes): counted,
+        # never passed on (500 such connections were 181 KB of log; issue 26.4).
+        return "refused", "link_error"
     if "zenoh_link_tls::unicast" in line and ("peer certificate" in line or "certificates" in line):
         for text, reason in _TLS:
             if text in line:

@@ -203,3 +203,32 @@ def test_at_exit_the_log_accounts_for_every_frame(viewer, request):
         total += 1 + (int(more.group(1)) if more else 0)
     assert total == counted == FRAMES, (total, counted, lines)
     assert len(lines) <= 4, lines
+
+
+GARBAGE_CONNECTIONS = 500
+
+
+def test_garbage_connections_to_the_router_are_counted_not_logged(viewer):
+    """Zenoh's Rust logger writes to the fd, past Python logging: the router counts its lines of
+    failed links (services/router_log.py) instead of passing them on (before: 181 KB for 500)."""
+    procs, bus = viewer["procs"], viewer["bus"]
+    _, router, log = procs.procs[0]
+    assert router.poll() is None
+    host, port = procs.endpoint.removeprefix("tcp/").rsplit(":", 1)
+
+    def refused():
+        return ((bus.stats("demo", "router") or {}).get("detail", {}).get("refused") or {}).get("link_error", 0)
+    before, before_bytes = refused(), log.stat().st_size
+    payload = bytes(range(7, 71))           # 64 bytes that are no Zenoh handshake
+    for _ in range(GARBAGE_CONNECTIONS):
+        with socket.create_connection((host, int(port)), timeout=5) as s:
+            s.sendall(payload)
+    try:
+        wait_for(lambda: refused() >= before + GARBAGE_CONNECTIONS, 20, "the router counting every failed link")
+    except AssertionError:
+        pass                                # the count is checked below, after the log
+    time.sleep(0.5)
+    grown = log.stat().st_size - before_bytes
+    assert grown < MAX_GROWTH_BYTES, f"the router's log grew by {grown} bytes for {GARBAGE_CONNECTIONS} connections"
+    assert refused() == before + GARBAGE_CONNECTIONS
+    assert router.poll() is None
