@@ -8,7 +8,9 @@ for all segments. The actuators start at the sampled start configuration of ``--
 same as ``clarke simulate --seed``), the planner sends the sampled goals, and the run ends
 ``--settle`` seconds after the synchronized motion. The folder then gets the recording, the
 bus log (candump format), the same figures and ``summary.json`` as ``clarke simulate``; the
-open-loop column of Fig. 9 comes from the offline PT1 model on the same motion.
+open-loop column of Fig. 9 comes from the offline PT1 model on the same motion. Without
+matplotlib (the ``figures`` extra) one line says which figures were skipped and everything
+else is written (:mod:`offline.figures_optional`).
 
 ``--hosts 3`` runs the same on three hosts made as network namespaces (root needed): the
 bridge, controller and a router on ``robot``; planner, trajectory, recorder and a router on
@@ -40,9 +42,9 @@ from robot_bridge.frames import check_robot_fits_protocol
 from services.goto import goto
 from services.status import LiveWatch, collect_status
 
-from . import figures
 from .deploy import (HostsPlacement, Placement, Procs, free_port, live_services, prepare_security, run_tool,
                      status_report)
+from .figures_optional import draw_or_skip
 from .foxglove_export import export_beside
 from .hosts import Hosts
 from .recording import read_recording, write_simulation
@@ -209,13 +211,13 @@ def _send_goals(robot, settings, motion, placement: Placement, env: dict, tools:
 
 def _write_outputs(out: Path, robot, motion, seed: int, mode: str, settle_s: float, recording: Path, bus_log: Path,
                    extra: dict, report: dict | None, progress) -> dict:
-    """Figures, the offline open-loop model and ``summary.json`` from the recording."""
+    """Figures (if matplotlib is there), the offline open-loop model and ``summary.json`` from the recording."""
     closed = read_recording(recording)
     open_res = simulate(robot, motion, seed, closed_loop=False, settle_s=settle_s)
     write_simulation(out / "open_loop_model.mcap", open_res, {"loop": "open", "seed": seed, "mode": mode,
                                                               "source": "clarke demo (offline PT1 model)"})
     open_loop = read_recording(out / "open_loop_model.mcap")
-    paths = figures.draw_all(closed, out, open_loop=open_loop)
+    paths = draw_or_skip(closed, out, open_loop, progress)
     summary = summarize(closed, open_loop)
     summary["overall"].update(bus_log=str(bus_log), rejected_in_recording=closed.rejected, **extra)
     summary["services"] = (report or {}).get("services", [])

@@ -21,9 +21,11 @@ The module selects the non-interactive ``Agg`` backend on import, so it works he
 
 matplotlib is an optional extra (``pip install 'clarke-framework[figures]'``; ``bin/clarke``'s
 venv has it, the service image does not). Without it, importing this module raises
-:class:`FiguresUnavailable`, a :class:`~common.errors.ClarkeError` (so ``clarke plot``,
-``simulate`` and ``demo`` stop with one line naming the extra, exit code 2) that is also an
-:class:`ImportError`. Nothing of ``services/`` or ``robot_bridge/`` imports this module.
+:class:`~offline.figures_optional.FiguresUnavailable`, a :class:`~common.errors.ClarkeError`
+that is also an :class:`ImportError`: ``clarke plot`` stops with one line naming the extra
+(exit code 2), while ``simulate`` and ``demo`` skip the figures with one line and write
+everything else (:func:`offline.figures_optional.draw_or_skip`). Nothing of ``services/`` or
+``robot_bridge/`` imports this module.
 """
 
 from __future__ import annotations
@@ -33,14 +35,8 @@ import math
 from pathlib import Path
 
 from common.errors import ClarkeError, ValidationError
-
-#: How to get what this module needs, as the error says it.
-FIGURES_EXTRA_HINT = "pip install 'clarke-framework[figures]'"
-
-
-class FiguresUnavailable(ClarkeError, ImportError):
-    """matplotlib, of the optional extra ``figures``, is not installed."""
-
+from offline.figures_optional import (FIG8_NAME, FIG9_NAME, FIG10_NAME, FIGURES_EXTRA_HINT,  # noqa: F401
+                                      FiguresUnavailable)
 
 try:
     import matplotlib
@@ -65,9 +61,6 @@ MM_PER_M = 1e3
 #: Backbone samples per segment in :func:`figure_robot_sequence`.
 POINTS_PER_SEGMENT = 24
 
-FIG8_NAME = "fig8_clarke.png"
-FIG9_NAME = "fig9_tracking.png"
-FIG10_NAME = "fig10_sequence.png"
 
 
 # --------------------------------------------------------------------------- helpers

@@ -1,7 +1,9 @@
 """``clarke simulate``: the paper's demonstration offline, closed and open loop, with outputs.
 
 Writes into the output folder: ``closed_loop.mcap``, ``open_loop.mcap`` (recordings in the wire
-format), ``fig8_clarke.png``, ``fig9_tracking.png``, ``fig10_sequence.png`` and ``summary.json``.
+format), ``recording.foxglove.mcap`` (with the ``viewer`` extra), ``fig8_clarke.png``,
+``fig9_tracking.png``, ``fig10_sequence.png`` (with the ``figures`` extra; without it one line
+says they were skipped: :mod:`offline.figures_optional`) and ``summary.json``.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from common.limits import check_duration, check_seed, check_simulated_samples
 from common.robot import RobotConfig, load_robot
 from common.simulation import Motion, plan_demo_motion, simulate
 
-from . import figures
+from .figures_optional import draw_or_skip
 from .foxglove_export import export_beside
 from .recording import read_recording, write_simulation
 from .summary import format_table, summarize
@@ -40,7 +42,7 @@ def check_run_length(robot: RobotConfig, motion: Motion, settle_s: float) -> int
 def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None = None, mode: str | None = None,
                    robot_file: str | Path | None = None, settle_s: float = 2.0,
                    progress=lambda line: None) -> dict:
-    """Simulate, record, plot and summarize; returns the summary dict.
+    """Simulate, record, plot (without matplotlib: skipped, one progress line) and summarize; returns the summary dict.
 
     ``robot_file`` None: ``CLARKE_ROBOT_FILE``, else the paper robot (as every command takes it).
     ``segment_count``: simulate that many segments (the robot file's first ones, the last one
@@ -79,8 +81,9 @@ def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None
     export_beside(out / "closed_loop.mcap", out, progress)
     closed, open_loop = read_recording(out / "closed_loop.mcap"), read_recording(out / "open_loop.mcap")
     t = time.perf_counter()
-    paths = figures.draw_all(closed, out, open_loop=open_loop)
-    progress(f"drew {', '.join(p.name for p in paths)} in {time.perf_counter() - t:.1f} s")
+    paths = draw_or_skip(closed, out, open_loop, progress)
+    if paths:
+        progress(f"drew {', '.join(p.name for p in paths)} in {time.perf_counter() - t:.1f} s")
     summary = summarize(closed, open_loop, results["closed"].true_joints, results["open"].true_joints)
     summary["overall"]["real_time_factor"] = float(
         (results["closed"].time_s[-1] + robot.framework.sample_time_s) / results["closed"].wall_time_s)
