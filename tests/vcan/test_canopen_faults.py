@@ -145,3 +145,32 @@ def test_a_rebooted_drive_is_reconfigured_and_commanded_only_after_reset(system)
     written = {int.from_bytes(f.data[1:3], "little") for f in config if f.t < first_rpdo.t}
     assert {0x1600, 0x1A00, 0x6060} <= written, sorted(map(hex, written))
     assert_rpdos_only_to_enabled_drives(frames)
+
+
+def test_a_rogue_sync_is_a_fault_of_the_bus_within_one_sample(system):
+    """Another node on the bus sends SYNC at 1 kHz: the bridge names COB-ID 0x080 (fault:bus, reason
+    foreign_sync) and quick-stops every drive within one sample of the first rogue SYNC (issue 26)."""
+    import can
+
+    _running(system)
+    rogue = can.Bus(interface="socketcan", channel=system.channel)
+    try:
+        t0 = time.time()
+        end = t0 + 3 * system.TS
+        while time.time() < end:
+            rogue.send(can.Message(arbitration_id=cia402.SYNC_COB_ID, data=b"", is_extended_id=False))
+            time.sleep(0.001)
+    finally:
+        rogue.shutdown()
+    st = _wait_fault(system, "bus", t0)
+    assert st["detail"]["canopen"]["faults"].get("bus") == "foreign_sync", st["detail"]["canopen"]
+    assert st["detail"]["canopen"]["foreign"]["last"] == {"kind": "foreign_sync", "cob_id": "0x080"}
+    frames = system.frames()
+    first = _first(frames, lambda f: f.kind == "sync", t0 - 1e-3)
+    stops = _quick_stops(frames, t0, set(DRIVES))
+    assert set(stops) == set(DRIVES), sorted(set(DRIVES) - set(stops))
+    reaction = min(stops.values()) - first.t
+    print(f"rogue SYNC: quick stop {reaction * 1e3:.1f} ms after the first SYNC since the rogue began "
+          f"(sample {system.TS * 1e3:g} ms): {reaction / system.TS:.2f} samples")
+    assert reaction <= system.TS * 1.2, reaction
+    _reset(system, time.time())
