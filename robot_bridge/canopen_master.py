@@ -62,6 +62,7 @@ from .can_ids import Frame
 from .canopen_watch import FOREIGN_TEXT, BusWatch, drive_seen, tpdo_window
 
 log = logging.getLogger(__name__)
+EMCY_KEPT = 64   # EMCY frames the canopen library keeps per drive (its log and active lists)
 
 #: SDO abort codes (CiA 301) named in errors.
 ABORT_CODES = {
@@ -172,7 +173,7 @@ class CanopenMaster:
             # (PDO_LAYOUT), so the payload unpacks with one precompiled struct.
             self.network.subscribe(cia402.TPDO1_BASE + joint.node_id,
                                    lambda can_id, data, ts, d=drive: self._on_tpdo(d, data, ts))
-            node.emcy.add_callback(lambda e, d=drive: self._on_emcy(d, e))
+            node.emcy.add_callback(lambda e, d=drive, n=node: self._on_emcy(d, e, n.emcy))
             self.network.subscribe(cia402.HEARTBEAT_BASE + joint.node_id,
                                    lambda can_id, data, ts, d=drive: self._on_heartbeat(d, data, ts))
         self._by_key = {d.key: d for d in self.drives.values()}
@@ -252,8 +253,18 @@ class CanopenMaster:
                 self._fault(drive, "not_enabled")
         self.on_position(drive.key, drive.joint.metres(counts), timestamp or time.time())
 
-    def _on_emcy(self, drive: Drive, entry) -> None:
+    def _on_emcy(self, drive: Drive, entry, consumer=None) -> None:
+        """One EMCY frame: counted, kept among the last 8, logged (rate-limited per kind, services/log_limit.py).
+
+        ``consumer`` is the canopen library's ``EmcyConsumer`` of the drive, which appends every
+        frame to its ``log`` and ``active`` lists and never trims them: a flood would grow the
+        master's memory without bound, so both are cut to their last :data:`EMCY_KEPT` entries.
+        """
         self._count("events", "emcy")
+        if consumer is not None:
+            with consumer.emcy_received:
+                del consumer.log[:-EMCY_KEPT]
+                del consumer.active[:-EMCY_KEPT]
         record = {"drive": drive.joint.name, "node": drive.joint.node_id, "code": f"0x{entry.code:04X}",
                   "register": f"0x{entry.register:02X}", "name": cia402.emcy_name(entry.code)}
         with self.lock:

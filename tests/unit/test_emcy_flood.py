@@ -79,6 +79,9 @@ def test_an_emcy_flood_is_counted_exactly_and_logged_a_few_times(capsys):
             total += int(summary.group(1)) if summary else 1 + (int(more.group(1)) if more else 0)
         assert total == FRAMES and len(lines) <= 3, lines
         assert len(master.detail()["emcy"]) == 8     # the latest, bounded
+        from robot_bridge.canopen_master import EMCY_KEPT
+        kept = {len(node.emcy.log) for node in master.network.nodes.values()}
+        assert kept and max(kept) <= EMCY_KEPT, f"the canopen library keeps {sorted(kept)} EMCY entries per drive"
     finally:
         stop.set()
         if rx.is_alive():
