@@ -63,7 +63,8 @@ def cmd_demo(args) -> int:
 
     summary = run_demo(args.out, seed=args.seed, robot_file=args.robot_file, settle_s=args.settle,
                        can_interface=args.can_interface, can_channel=args.can_channel, progress=_out,
-                       hosts=args.hosts, security=args.security, bus_protocol=args.bus_protocol)
+                       hosts=args.hosts, security=args.security, bus_protocol=args.bus_protocol,
+                       viewer=args.viewer, viewer_port=args.viewer_port, viewer_wait_s=args.viewer_wait)
     if not summary["overall"]["all_within_limits"]:
         _out("FAILED: a segment exceeded v_max or a_max (see summary.json)")
         return 1
@@ -409,6 +410,12 @@ def _add_offline_commands(sub) -> None:
                    help="1: every process on loopback; 3: robot, ops and view hosts as network namespaces (root)")
     s.add_argument("--security", choices=("off", "on"), default="off",
                    help="on: users, access control and mutual TLS between routers (docs/security.md)")
+    s.add_argument("--viewer", action="store_true",
+                   help="also run the Foxglove viewer on this run and print its URL before the motion (docs/foxglove.md)")
+    s.add_argument("--viewer-port", dest="viewer_port", type=int, default=None, metavar="PORT",
+                   help="the viewer's WebSocket port (default: 8765, or any free port if that is taken; 0: any)")
+    s.add_argument("--viewer-wait", dest="viewer_wait", type=float, default=0.0, metavar="S",
+                   help="wait up to S seconds for a Foxglove client before the motion (default 0: no wait)")
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("plot", help="draw the figures and summary of a recording")

@@ -70,7 +70,9 @@ def _segment_counts(flag: str, value: str | None) -> None:
 OPTIONS = {
     "simulate": {("--seed", "seed"): _seed, ("--settle", "settle"): _seconds(),
                  ("--segment-count", "segment_count"): _segment_count},
-    "demo": {("--seed", "seed"): _seed, ("--settle", "settle"): _seconds()},
+    "demo": {("--seed", "seed"): _seed, ("--settle", "settle"): _seconds(),
+             ("--viewer-port", "viewer_port"): _integer(0, 65535, "a TCP port"),
+             ("--viewer-wait", "viewer_wait"): _seconds()},
     "export": {("--scene-period", "scene_period"): _seconds(low_excluded=True)},
     "status": {("--wait", "wait"): _seconds()},
     "health": {("--wait", "wait"): _seconds(), ("--pid", "pid"): _integer(1, MAX_PID, "a process id")},

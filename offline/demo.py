@@ -17,6 +17,11 @@ bridge, controller and a router on ``robot``; planner, trajectory, recorder and 
 ``ops``; the waiting and the goto go through ``clarke status`` on ``view`` and ``clarke goto``
 on ``ops``. ``--security on`` adds users, access control and mutual TLS between the routers
 (:mod:`common.security`); the certificates and credentials are written to ``DIR/security``.
+
+Its first lines print the commands that connect ``clarke status`` and ``clarke run viewer`` to
+this run's router. ``--viewer`` runs the Foxglove viewer as one more process, prints its URL
+before the motion and, with ``--viewer-wait S``, waits up to S s for a Foxglove client
+(:mod:`offline.demo_view`).
 """
 
 from __future__ import annotations
@@ -44,6 +49,7 @@ from services.status import LiveWatch, collect_status
 
 from .deploy import (HostsPlacement, Placement, Procs, free_port, live_services, prepare_security, run_tool,
                      status_report)
+from .demo_view import ViewerWatch, check_viewer_choices, connect_lines, viewer_port as choose_viewer_port
 from .figures_optional import draw_or_skip
 from .foxglove_export import export_beside
 from .hosts import Hosts
@@ -192,6 +198,20 @@ def _start_system(procs: Procs, routers: list[str], recording: Path, bus_log: Pa
     return names
 
 
+def _show_viewer(watch: ViewerWatch, host: str, port: int, note: str | None, wait_s: float, timeout_s: float,
+                 procs: Procs, progress) -> None:
+    """Print the viewer's URL and, for ``wait_s`` > 0, wait that long at most for a Foxglove client."""
+    url = watch.url(host, port, timeout_s, procs.check)
+    progress(f"Foxglove viewer: open {url} (Open connection, Foxglove WebSocket; layout docs/foxglove/clarke-layout.json)"
+             + (f"; {note}, so it serves on {url.rpartition(':')[2]}" if note else ""))
+    if wait_s <= 0:
+        return
+    progress(f"waiting up to {wait_s:g} s for a Foxglove client to connect (--viewer-wait)")
+    took = watch.wait_client(wait_s, procs.check)
+    progress(f"a Foxglove client connected after {took:.1f} s" if took is not None else
+             f"no Foxglove client connected within {wait_s:g} s; starting the motion without one")
+
+
 def _send_goals(robot, settings, motion, placement: Placement, env: dict, tools: dict | None) -> dict:
     """The goto of the sampled goals: in this process, or ``clarke goto`` as the operator on its host."""
     goals = [(str(s), float(motion.goals[s, 0]), float(motion.goals[s, 1])) for s in range(len(robot.segments))]
@@ -242,7 +262,8 @@ def _planned_duration(answer: dict, motion) -> float:
 def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_file: str | None = None,
              settle_s: float = 2.0, can_interface: str = "virtual", can_channel: str = "vcan0",
              progress=print, hosts: int = 1, security: str = "off", link_proxy: bool = False,
-             during_motion=None, bus_protocol: str | None = None) -> dict:
+             during_motion=None, bus_protocol: str | None = None, viewer: bool = False,
+             viewer_port: int | None = None, viewer_wait_s: float = 0.0) -> dict:
     """Run the demo; returns its summary (also written to ``summary.json``).
 
     ``link_proxy`` (3 hosts): the routers' link passes a delay proxy on ``ops``
@@ -254,12 +275,18 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
     ``robot_file`` and ``bus_protocol`` None: from ``CLARKE_ROBOT_FILE`` / ``CLARKE_BUS_PROTOCOL``
     and the robot file's ``[services]``, as every service takes them (:mod:`common.config`).
 
+    ``viewer``: the Foxglove viewer as one more process (loopback only), on ``viewer_port``
+    (None: the ``viewer_port`` setting if free, else any free port; :mod:`offline.demo_view`);
+    its URL is printed before the motion, which waits up to ``viewer_wait_s`` [s] for a client.
+
     Every input is checked before any process starts: seed, settle time [s] and the run's
     length (:mod:`common.limits`), the robot file and the settings.
     """
+    check_viewer_choices(viewer, hosts, viewer_port, viewer_wait_s)
     _check_choices(hosts, security)
     check_seed("seed", seed)
     settle_s = check_duration("settle_s", settle_s)
+    viewer_wait_s = check_duration("viewer_wait_s", viewer_wait_s)
     # The demo's own settings, from the flags, the environment and the robot file like the services' (checked).
     resolved, data = load_settings({"robot_file": robot_file, "bus_protocol": bus_protocol})
     robot_file, bus_protocol = resolved.robot_file, resolved.bus_protocol
@@ -278,6 +305,9 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
     motion = plan_demo_motion(robot, seed, mode)
     check_run_length(robot, motion, settle_s)          # the offline open-loop model of the same run
     env = _service_env(motion, seed, robot_file, can_interface, can_channel, bus_protocol)
+    if viewer:
+        view_host = resolved.viewer_host
+        view_port, view_note = choose_viewer_port(view_host, viewer_port, resolved.viewer_port)
     recording, bus_log = out / "recording.mcap", out / "bus.log"
     with contextlib.ExitStack() as stack:
         net = stack.enter_context(Hosts(("robot", "ops", "view"))) if hosts == 3 else None
@@ -286,10 +316,16 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
         progress(f"clarke demo: robot {robot.name!r}, {len(robot.segments)} segments, seed {seed}, mode {mode}, "
                  f"{where}, security {security}, {bus_protocol} protocol, "
                  f"CAN {can_interface}:{can_channel if can_interface == 'socketcan' else 'in-process'}")
+        progress("connect a tool to this run while it runs:")
+        for line in connect_lines(placement, robot_file):
+            progress(f"  {line}")
         procs = Procs(env, out, progress, placement)
         t_start = time.monotonic()
         try:
             names = _start_system(procs, routers, recording, bus_log, can_interface, link_proxy, bus_protocol)
+            if viewer:
+                procs.start("viewer", CLARKE_VIEWER_HOST=view_host, CLARKE_VIEWER_PORT=str(view_port))
+                names.append("viewer")
             progress("started " + ", ".join(p for p, _ in procs.procs) + "; waiting until all are live")
             tools = env if (net is not None or security_dir is not None) else None
             settings = replace(Settings(), zenoh_connect=(placement.endpoint,))
@@ -300,7 +336,11 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
                 else:
                     live = _tool_live(placement, tools)
                 _wait_services(names, start_timeout_s, procs, progress, live)
-            progress(f"all live after {time.monotonic() - t_start:.1f} s; holding the start configuration for 1 s")
+            progress(f"all live after {time.monotonic() - t_start:.1f} s")
+            if viewer:
+                _show_viewer(ViewerWatch(robot, settings, placement, tools, procs.get("viewer").pid), view_host,
+                             view_port, view_note, viewer_wait_s, start_timeout_s, procs, progress)
+            progress("holding the start configuration for 1 s")
             time.sleep(1.0)
             duration = _planned_duration(_send_goals(robot, settings, motion, placement, env, tools), motion)
             progress(f"goals sent: synchronized duration {duration:.3f} s (offline plan: {motion.trajectory.duration_s:.3f} s); "
