@@ -10,7 +10,7 @@ same as ``clarke simulate --seed``), the planner sends the sampled goals, and th
 bus log (candump format), the same figures and ``summary.json`` as ``clarke simulate``; the
 open-loop column of Fig. 9 comes from the offline PT1 model on the same motion. Without
 matplotlib (the ``figures`` extra) one line says which figures were skipped and everything
-else is written (:mod:`offline.figures_optional`).
+else is written (:func:`offline.simulate.draw_or_skip`).
 
 ``--hosts 3`` runs the same on three hosts made as network namespaces (root needed): the
 bridge, controller and a router on ``robot``; planner, trajectory, recorder and a router on
@@ -50,11 +50,10 @@ from services.status import LiveWatch, collect_status
 from .deploy import (HostsPlacement, Placement, Procs, free_port, live_services, prepare_security, run_tool,
                      status_report)
 from .demo_view import ViewerWatch, check_viewer_choices, connect_lines, viewer_port as choose_viewer_port
-from .figures_optional import draw_or_skip
 from .foxglove_export import export_beside
 from .hosts import Hosts
 from .recording import read_recording, write_simulation
-from .simulate import check_run_length
+from .simulate import check_run_length, draw_or_skip
 from .summary import format_table, summarize
 
 

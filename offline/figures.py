@@ -24,7 +24,7 @@ venv has it, the service image does not). Without it, importing this module rais
 :class:`~offline.figures_optional.FiguresUnavailable`, a :class:`~common.errors.ClarkeError`
 that is also an :class:`ImportError`: ``clarke plot`` stops with one line naming the extra
 (exit code 2), while ``simulate`` and ``demo`` skip the figures with one line and write
-everything else (:func:`offline.figures_optional.draw_or_skip`). Nothing of ``services/`` or
+everything else (:func:`offline.simulate.draw_or_skip`). Nothing of ``services/`` or
 ``robot_bridge/`` imports this module.
 """
 

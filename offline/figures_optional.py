@@ -1,16 +1,14 @@
-"""The figures as an optional part of ``clarke simulate`` and ``clarke demo``: drawn when matplotlib is there.
+"""What is known of the figures without matplotlib: their file names, the extra, the error and the skip line.
 
 matplotlib belongs to the extra ``figures`` (``pip install 'clarke-framework[figures]'``). A
-plain ``pip install clarke-framework`` lacks it; the two main jobs then write everything else
-(recordings, bus log, ``summary.json``, ``recording.foxglove.mcap``) and say in one line which
-figures they skipped and what draws them (:func:`draw_or_skip`). ``clarke plot``, whose only job
-is the figures, still stops with :class:`FiguresUnavailable` (exit code 2). This module imports
-nothing heavy, so the names and the hint are known without matplotlib.
+plain ``pip install clarke-framework`` lacks it; ``clarke simulate`` and ``clarke demo`` then
+write everything else (recordings, bus log, ``summary.json``, ``recording.foxglove.mcap``) and
+print :func:`skipped_line` (:func:`offline.simulate.draw_or_skip`). ``clarke plot``, whose only
+job is the figures, still stops with :class:`FiguresUnavailable` (exit code 2), which
+:mod:`offline.figures` raises on import. A leaf: it imports nothing of ``offline``.
 """
 
 from __future__ import annotations
-
-from pathlib import Path
 
 from common.errors import ClarkeError
 
@@ -30,16 +28,3 @@ def skipped_line() -> str:
     return (f"figures skipped ({', '.join(FIGURE_NAMES)}): matplotlib is not installed; "
             f"{FIGURES_EXTRA_HINT} draws them (then clarke plot <recording> --out <folder>)")
 
-
-def draw_or_skip(closed, out_dir: Path, open_loop=None, progress=lambda line: None) -> list[Path]:
-    """:func:`offline.figures.draw_all`, or, without matplotlib, :func:`skipped_line` to ``progress`` and ``[]``.
-
-    Only a missing matplotlib is skipped; any other error (a broken install, a bad recording)
-    propagates.
-    """
-    try:
-        from . import figures
-    except FiguresUnavailable:
-        progress(skipped_line())
-        return []
-    return figures.draw_all(closed, out_dir, open_loop=open_loop)

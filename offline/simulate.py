@@ -3,7 +3,7 @@
 Writes into the output folder: ``closed_loop.mcap``, ``open_loop.mcap`` (recordings in the wire
 format), ``recording.foxglove.mcap`` (with the ``viewer`` extra), ``fig8_clarke.png``,
 ``fig9_tracking.png``, ``fig10_sequence.png`` (with the ``figures`` extra; without it one line
-says they were skipped: :mod:`offline.figures_optional`) and ``summary.json``.
+says they were skipped: :func:`draw_or_skip`) and ``summary.json``.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from common.limits import check_duration, check_seed, check_simulated_samples
 from common.robot import RobotConfig, load_robot
 from common.simulation import Motion, plan_demo_motion, simulate
 
-from .figures_optional import draw_or_skip
+from .figures_optional import FiguresUnavailable, skipped_line
 from .foxglove_export import export_beside
 from .recording import read_recording, write_simulation
 from .summary import format_table, summarize
@@ -37,6 +37,21 @@ def check_run_length(robot: RobotConfig, motion: Motion, settle_s: float) -> int
                             f"(framework.t_user_s = {robot.framework.t_user_s:g}) and {settle_s:g} s settle time "
                             f"at framework.sample_time_s = {ts:g} s")
     return samples
+
+
+def draw_or_skip(closed, out_dir: Path, open_loop=None, progress=lambda line: None) -> list[Path]:
+    """:func:`offline.figures.draw_all`, or, without matplotlib, :func:`~offline.figures_optional.skipped_line`
+    to ``progress`` and ``[]`` (``simulate`` and ``demo``).
+
+    Only a missing matplotlib is skipped; any other error (a broken install, a bad recording)
+    propagates.
+    """
+    try:
+        from . import figures
+    except FiguresUnavailable:
+        progress(skipped_line())
+        return []
+    return figures.draw_all(closed, out_dir, open_loop=open_loop)
 
 
 def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None = None, mode: str | None = None,
