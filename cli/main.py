@@ -46,7 +46,7 @@ def _native_stdout_to_stderr() -> None:
 
 def cmd_simulate(args) -> int:
     """``clarke simulate``: the paper's demonstration offline, recordings, figures and summary."""
-    from offline.simulate import run_simulation
+    from orchestration.simulate import run_simulation
 
     summary = run_simulation(args.out, seed=args.seed, segment_count=args.segment_count, mode=args.mode,
                              robot_file=args.robot_file, settle_s=args.settle, progress=_out)
@@ -59,7 +59,7 @@ def cmd_simulate(args) -> int:
 
 def cmd_demo(args) -> int:
     """``clarke demo``: the paper's motion on the networked system (1 or 3 hosts, security off or on)."""
-    from offline.demo import run_demo
+    from orchestration.demo import run_demo
 
     summary = run_demo(args.out, seed=args.seed, robot_file=args.robot_file, settle_s=args.settle,
                        can_interface=args.can_interface, can_channel=args.can_channel, progress=_out,
@@ -75,9 +75,9 @@ def cmd_plot(args) -> int:
     """``clarke plot``: the figures and summary of a recording."""
     from pathlib import Path
 
-    from offline import figures
-    from offline.recording import read_recording
-    from offline.summary import format_table, summarize
+    from recordings import figures
+    from recordings.recording import read_recording
+    from recordings.summary import format_table, summarize
 
     closed = read_recording(args.recording)
     open_loop = read_recording(args.open_loop) if args.open_loop else None
@@ -98,7 +98,7 @@ def cmd_plot(args) -> int:
 
 def cmd_recover(args) -> int:
     """``clarke recover``: rewrite a recording cut short as a complete MCAP file."""
-    from offline.recording import recover_recording
+    from recordings.recording import recover_recording
 
     r = recover_recording(args.recording, args.out)
     state = "was complete" if r.complete else f"is truncated: {r.problem}; {r.intact_bytes} of {r.size} bytes intact"
@@ -110,7 +110,7 @@ def cmd_recover(args) -> int:
 
 def cmd_export(args) -> int:
     """``clarke export``: a recording in Foxglove's schemas (3D scene, tip frames, plots, status)."""
-    from offline.foxglove_export import export_foxglove
+    from recordings.foxglove_export import export_foxglove
 
     summary = export_foxglove(args.recording, args.foxglove, scene_period_s=args.scene_period)
     _out(summary.line())
@@ -119,7 +119,7 @@ def cmd_export(args) -> int:
 
 def cmd_bench_net(args) -> int:
     """``clarke bench-net``: latency per hop and segments sustained at 1 kHz."""
-    from offline.bench_net import run
+    from benchmarks.bench_net import run
 
     counts = tuple(int(x) for x in args.segment_counts.split(","))
     results = run(counts, seconds=args.seconds, progress=_out, realtime_priority=args.realtime_priority,
@@ -132,7 +132,7 @@ def cmd_bench_net(args) -> int:
 
 def cmd_bench(args) -> int:
     """``clarke bench``: throughput of the math and speed of the simulation."""
-    from offline.bench import run_benchmarks
+    from benchmarks.bench import run_benchmarks
 
     run_benchmarks(quick=args.quick, progress=_out, pin_core=not args.no_pin)
     return 0
@@ -316,7 +316,7 @@ def cmd_reset_faults(args) -> int:
 
 def cmd_bench_paths(args) -> int:
     """``clarke bench-paths``: latency per message over the deployment's paths."""
-    from offline.bench_paths import format_rows, run
+    from benchmarks.bench_paths import format_rows, run
 
     rows = run(count=args.count, rate_hz=args.rate, hosts=not args.no_hosts, progress=lambda r: _out(f"  {r}"))
     _out(format_rows(rows))
@@ -344,7 +344,7 @@ def cmd_certs(args) -> int:
     if args.print_acl:
         _out(json.dumps(acl(args.print_acl, args.router or ["robot", "ops"]), indent=2))
         return 0
-    from offline.certs import make_certs, make_credentials
+    from certificates.certs import make_certs, make_credentials
 
     hosts: dict[str, list[str]] = {}
     for spec in args.host or ["robot", "ops"]:

@@ -11,7 +11,7 @@ With ``security = "on"`` (docs/security.md):
   a router's certificate that a client cannot present: the one it dialled presented its listen
   certificate (serverAuth only, which rustls refuses from a connecting party), or the one that
   dialled it presented its link certificate *and* the ``router`` user's password
-  (:func:`acl`; the certificate kinds: :mod:`offline.certs`). Any other link has exactly the
+  (:func:`acl`; the certificate kinds: :mod:`certificates.certs`). Any other link has exactly the
   rights of its user;
 - every router enforces one access-control list, generated here from :data:`ROLES`, deny by
   default: a user may put, subscribe, declare a queryable, query or declare a liveliness token
@@ -178,7 +178,7 @@ def acl(robot: str, router_names: tuple[str, ...] | list[str]) -> dict:
 
 
 #: The certificate and key settings of each use: a router's listeners, a router dialling a
-#: router, a client dialling its router (module docstring of offline.certs for the kinds).
+#: router, a client dialling its router (module docstring of certificates.certs for the kinds).
 _TLS_PAIRS = {"listen": ("security_cert_file", "security_key_file"),
               "link": ("security_link_cert_file", "security_link_key_file"),
               "client": ("security_cert_file", "security_key_file")}

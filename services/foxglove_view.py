@@ -3,7 +3,7 @@
 :class:`RobotView` takes the decoded messages of one robot (``goal``, ``desired``, ``command``,
 ``measured`` per segment, and the services' stats) in stamp order and logs them on channels of
 a ``foxglove.Context``. Whatever sinks that context has receive them: the WebSocket server of
-``clarke run viewer`` (:mod:`services.viewer`), or an MCAP file (:mod:`offline.foxglove_export`).
+``clarke run viewer`` (:mod:`services.viewer`), or an MCAP file (:mod:`recordings.foxglove_export`).
 Log times are the message stamps [ns].
 
 Channels (docs/foxglove.md describes each field):

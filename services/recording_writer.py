@@ -1,10 +1,10 @@
-"""The MCAP writer of recordings (:class:`McapRecorder`), shared by the recorder service and ``offline``.
+"""The MCAP writer of recordings (:class:`McapRecorder`), shared by the recorder service and ``recordings``.
 
 It lives in ``services`` so that the recorder service (:mod:`services.recorder`) needs nothing
-from ``offline`` (which imports ``services``, never the other way round);
-:mod:`offline.recording` re-exports everything here and adds reading and recovery. The
+from ``recordings`` (which imports ``services``, never the other way round);
+:mod:`recordings.recording` re-exports everything here and adds reading and recovery. The
 format, the metadata records and the crash-safety rules are described in
-:mod:`offline.recording` and docs/protocol.md: header and metadata flushed before the first
+:mod:`recordings.recording` and docs/protocol.md: header and metadata flushed before the first
 message; chunks that close on log-time span (``CHUNK_SPAN_S``), size (``CHUNK_BYTES``) or
 wall-clock age (:meth:`McapRecorder.end_chunk_older_than`), each flushed when it closes.
 

@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
-# Prepare this machine for the multi-host tests (hosts as network namespaces, offline/hosts.py):
+# Prepare this machine for the multi-host tests (hosts as network namespaces, testbed/hosts.py):
 # iproute2 (ip netns, ss) and nftables (per-packet loss and partitions between hosts).
 # Idempotent; as root. The kernel needs network namespaces, veth, a bridge and nf_tables
 # (Debian's has them; this one has no netem, which is why loss is made with nftables and
-# delay with offline/delay_proxy.py).
+# delay with testbed/delay_proxy.py).
 set -euo pipefail
 export DEBIAN_FRONTEND=noninteractive
 missing=()

@@ -12,7 +12,7 @@ from mcap.reader import make_reader
 
 from common.robot import paper_demo
 from common.simulation import plan_demo_motion, simulate
-from offline.recording import write_simulation
+from recordings.recording import write_simulation
 
 CLARKE = [sys.executable, "-m", "cli.main"]
 ROOT = Path(__file__).resolve().parents[2]

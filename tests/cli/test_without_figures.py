@@ -52,12 +52,12 @@ def bare(tmp_path_factory):
     clarke.chmod(0o755)
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME")
            and not k.startswith("CLARKE_")}
-    check = subprocess.run([str(python), "-c", "import importlib.util as u, importlib.metadata as m, offline, zenoh, "
-                            "foxglove\nprint(u.find_spec('matplotlib'), offline.__file__)\n"
+    check = subprocess.run([str(python), "-c", "import importlib.util as u, importlib.metadata as m, recordings, zenoh, "
+                            "foxglove\nprint(u.find_spec('matplotlib'), recordings.__file__)\n"
                             "try:\n    m.version('matplotlib')\nexcept m.PackageNotFoundError:\n    print('no dist')"],
                            capture_output=True, text=True, env=env, cwd=venv, timeout=60)
     assert check.returncode == 0, check.stderr
-    assert check.stdout.split() == ["None", str(ROOT / "offline" / "__init__.py"), "no", "dist"], check.stdout
+    assert check.stdout.split() == ["None", str(ROOT / "recordings" / "__init__.py"), "no", "dist"], check.stdout
     return [str(clarke)], env, venv
 
 

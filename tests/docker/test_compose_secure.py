@@ -28,7 +28,7 @@ import zenoh
 
 from common import keys
 from common.security import ROLES
-from offline.certs import make_certs, make_credentials
+from certificates.certs import make_certs, make_credentials
 from docker_harness import IMAGE, at_goals, clarke_goals, docker_unavailable
 from zenoh_harness import ROOT, Bus, client_config, free_port, opens, wait_for
 

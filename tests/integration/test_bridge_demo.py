@@ -84,7 +84,7 @@ def test_the_demos_foxglove_recording_decodes_fully_and_draws_the_recorded_robot
 
     from common.kinematics import chain_shape
     from foxglove_decode import decoder
-    from offline.recording import read_recording
+    from recordings.recording import read_recording
 
     out, _, _ = demo
     rec = read_recording(out / "recording.mcap")

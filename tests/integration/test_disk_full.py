@@ -35,7 +35,7 @@ from mcap.reader import make_reader
 
 from common import keys
 from common.robot import paper_demo
-from offline.recording import read_recording
+from recordings.recording import read_recording
 
 from zenoh_harness import ROOT, wait_for
 

@@ -1,4 +1,4 @@
-"""Hosts as network namespaces (offline/hosts.py): real namespaces, veths, a bridge and nft rules; needs root.
+"""Hosts as network namespaces (testbed/hosts.py): real namespaces, veths, a bridge and nft rules; needs root.
 
 Every packet stays inside namespaces the tests create; the root namespace is checked to
 gain no interface, address or route, during a run and after it.
@@ -14,7 +14,7 @@ import sys
 import pytest
 
 from common.errors import ClarkeError
-from offline.hosts import Hosts, check_root, remove_stale
+from testbed.hosts import Hosts, check_root, remove_stale
 from zenoh_harness import ROOT, wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.netns]
@@ -117,7 +117,7 @@ def test_close_stops_processes_started_in_hosts():
 
 
 def test_sigterm_cleans_up_a_process_using_hosts():
-    code = ("import sys, time\nfrom offline.hosts import Hosts\nh = Hosts(prefix='clksig')\n"
+    code = ("import sys, time\nfrom testbed.hosts import Hosts\nh = Hosts(prefix='clksig')\n"
             "print(' '.join(h.namespaces), flush=True)\ntime.sleep(60)\n")
     proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE, text=True)
     try:

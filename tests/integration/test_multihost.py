@@ -1,6 +1,6 @@
 """Three hosts as network namespaces, secured: the paper's motion with an intruder on the ``view`` host.
 
-Real parts throughout: ``ip netns`` hosts on a bridge (:mod:`offline.hosts`), two Zenoh routers
+Real parts throughout: ``ip netns`` hosts on a bridge (:mod:`testbed.hosts`), two Zenoh routers
 linked by mutual TLS, every service a separate process authenticated by its own user, the
 access control generated from :data:`common.security.ROLES`. The intruder
 (``intruder.py``) runs in the ``view`` namespace while the segments move; the test then
@@ -21,9 +21,9 @@ from pathlib import Path
 import msgpack
 import pytest
 
-from offline.certs import make_certs
-from offline.demo import run_demo
-from offline.deploy import status_report
+from certificates.certs import make_certs
+from orchestration.demo import run_demo
+from orchestration.deploy import status_report
 
 from zenoh_harness import ROOT
 

@@ -3,7 +3,7 @@
 Each case runs the paper's motion (``run_demo(hosts=3, security="on")``) and injects its fault
 1.5 s into the motion, from the ``during_motion`` hook:
 
-- delay with jitter on the routers' TLS link (``offline/delay_proxy.py`` between them; this
+- delay with jitter on the routers' TLS link (``testbed/delay_proxy.py`` between them; this
   kernel has no netem): every message between ``ops`` and ``robot`` (desired states one way,
   measurements the other) is held that long, in order;
 - loss: nftables drops packets of ``robot``'s link at random, both ways. The link is TCP, so a
@@ -29,8 +29,8 @@ from datetime import datetime, timezone
 
 import pytest
 
-from offline.demo import run_demo
-from offline.deploy import status_report
+from orchestration.demo import run_demo
+from orchestration.deploy import status_report
 
 pytestmark = [pytest.mark.integration, pytest.mark.netns]
 FAULT_AT_S = 1.5

@@ -20,8 +20,8 @@ import msgpack
 import pytest
 import zenoh
 
-from offline.certs import make_certs
-from offline.deploy import prepare_security, security_env
+from certificates.certs import make_certs
+from orchestration.deploy import prepare_security, security_env
 from services.router_log import ACL_TARGET, DEFAULT_FILTER
 
 from zenoh_harness import ROOT, client_config, free_port, opens, wait_for

@@ -1,7 +1,7 @@
 """Every certificate a client may present, with every credential, against every action of the role table.
 
 Two real routers (``clarke run router``, security on, the demo's secrets from
-:func:`offline.deploy.prepare_security`) on loopback, the ``ops`` router linked to the ``robot``
+:func:`orchestration.deploy.prepare_security`) on loopback, the ``ops`` router linked to the ``robot``
 router over mutual TLS exactly as in ``clarke demo --hosts 3``. A client then opens a session on
 each router's TLS listener with each certificate (each router's listen and link certificate,
 the client certificate, one of another CA, none) and each credential (each role's, a wrong
@@ -37,8 +37,8 @@ import pytest
 import zenoh
 
 from common.security import ROLES
-from offline.certs import make_certs
-from offline.deploy import prepare_security, security_env
+from certificates.certs import make_certs
+from orchestration.deploy import prepare_security, security_env
 
 from zenoh_harness import ROOT, client_config, free_port, wait_for
 

@@ -34,7 +34,7 @@ from websockets.sync.client import connect
 from common.config import Settings
 from common.robot import paper_demo
 from common.security import ROLES, acl
-from offline.certs import make_credentials
+from certificates.certs import make_credentials
 from services.status import LiveWatch, collect_status
 from zenoh_harness import ROOT, Processes, free_port, wait_for
 

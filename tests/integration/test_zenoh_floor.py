@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from offline.bench_floor import delivery_cost
+from benchmarks.bench_floor import delivery_cost
 
 pytestmark = pytest.mark.integration
 
@@ -19,7 +19,7 @@ def test_delivery_cost_counts_the_messages_it_delivers_and_prices_each(net):
 
 
 def test_the_lean_chain_carries_the_chains_traffic_and_times_sense_to_frame(net):
-    from offline.bench_lean_chain import lean_chain
+    from benchmarks.bench_lean_chain import lean_chain
     row = lean_chain(segments=2, sample_time_s=0.01, feedback_samples=2, seconds=2.0, endpoint=net.endpoint)
     print(row)
     roles = row["roles"]

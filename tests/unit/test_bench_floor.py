@@ -1,11 +1,11 @@
-"""The CPU accounting of ``clarke bench-net`` (offline/bench_floor.py, offline/bench_net.py): pure arithmetic."""
+"""The CPU accounting of ``clarke bench-net`` (benchmarks/bench_floor.py, benchmarks/bench_net.py): pure arithmetic."""
 
 from __future__ import annotations
 
 import pytest
 
-from offline.bench_floor import account, zenoh_counts
-from offline.bench_net import cpu_accounting
+from benchmarks.bench_floor import account, zenoh_counts
+from benchmarks.bench_net import cpu_accounting
 
 COST = {"deliver_us": 50.0, "put_us": 40.0}
 
@@ -36,7 +36,7 @@ def test_cpu_accounting_leaves_the_simulated_bus_out_and_sums_the_services():
 
 
 def test_a_profile_is_summarized_by_the_innermost_project_frame_and_the_innermost_frame():
-    from offline.profile_chain import summarize
+    from benchmarks.profile_chain import summarize
 
     raw = ("run (/x/services/controller.py:10);step (/x/common/control.py:150);eig (/v/site-packages/numpy/a.py:3) 6\n"
            "run (/x/services/controller.py:12);put (/v/site-packages/zenoh/p.py:1) 3\n"
@@ -49,7 +49,7 @@ def test_a_profile_is_summarized_by_the_innermost_project_frame_and_the_innermos
 
 
 def test_the_segments_split_into_contiguous_groups_for_several_controllers():
-    from offline.bench_net import _split
+    from benchmarks.bench_net import _split
     assert _split(range(8), 2) == [[0, 1, 2, 3], [4, 5, 6, 7]]
     assert _split(range(5), 2) == [[0, 1, 2], [3, 4]]
     assert _split(range(3), 3) == [[0], [1], [2]]

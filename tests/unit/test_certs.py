@@ -1,4 +1,4 @@
-"""TLS material and password files for Zenoh links (offline/certs.py), checked by parsing and by a real TLS link."""
+"""TLS material and password files for Zenoh links (certificates/certs.py), checked by parsing and by a real TLS link."""
 
 import datetime
 import ipaddress
@@ -17,7 +17,7 @@ from cryptography.x509 import verification
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from common.errors import ClarkeError
-from offline.certs import make_certs, make_credentials, read_credentials
+from certificates.certs import make_certs, make_credentials, read_credentials
 
 # A refused zenoh.open took about 2 ms here (client mode, connect/timeout_ms 0: one attempt).
 # The bound only catches a retry loop or a hang, not slowness.

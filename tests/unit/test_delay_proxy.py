@@ -1,4 +1,4 @@
-"""The fault-injection TCP proxy (offline/delay_proxy.py), on 127.0.0.1 only.
+"""The fault-injection TCP proxy (testbed/delay_proxy.py), on 127.0.0.1 only.
 
 Every test puts a threaded echo server behind a proxy on ephemeral loopback ports. Timing
 bounds are loose on the late side (the proxy, the echo server and the client share one
@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from common.errors import ValidationError
-from offline.delay_proxy import DelayProxy, control
+from testbed.delay_proxy import DelayProxy, control
 
 HOST = "127.0.0.1"
 REPO = Path(__file__).resolve().parents[2]
@@ -363,7 +363,7 @@ def test_in_process_errors_are_clear(echo):
 # --- as a process ----------------------------------------------------------------------------
 
 def _run(*args: str, timeout: float = 10) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "offline.delay_proxy", *args], cwd=REPO,
+    return subprocess.run([sys.executable, "-m", "testbed.delay_proxy", *args], cwd=REPO,
                           capture_output=True, text=True, timeout=timeout)
 
 
@@ -393,7 +393,7 @@ def test_address_in_use_exits_1_with_a_message():
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_process_serves_then_exits_cleanly_on_signal(echo, sig):
-    proc = subprocess.Popen([sys.executable, "-m", "offline.delay_proxy", "--listen", f"{HOST}:0",
+    proc = subprocess.Popen([sys.executable, "-m", "testbed.delay_proxy", "--listen", f"{HOST}:0",
                              "--upstream", f"{HOST}:{echo.port}", "--control", f"{HOST}:0", "--delay-ms", "2"],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

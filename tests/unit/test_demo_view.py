@@ -1,4 +1,4 @@
-"""offline.demo_view: the viewer's port, the refused combinations, the printed connect commands and the wait for a client (issue 27.1)."""
+"""orchestration.demo_view: the viewer's port, the refused combinations, the printed connect commands and the wait for a client (issue 27.1)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import pytest
 
 from cli.main import main
 from common.errors import ConfigError
-from offline import demo_view
-from offline.deploy import HostsPlacement, Placement
+from orchestration import demo_view
+from orchestration.deploy import HostsPlacement, Placement
 
 
 @pytest.fixture
@@ -80,7 +80,7 @@ def test_under_security_the_commands_carry_the_viewer_roles_credentials_only(tmp
 
 
 def test_on_three_hosts_the_commands_enter_the_view_host_and_pass_the_settings_through_env(monkeypatch):
-    class Net:   # the two methods of offline.hosts.Hosts the placement uses
+    class Net:   # the two methods of testbed.hosts.Hosts the placement uses
         def address(self, host):
             return {"robot": "10.213.7.2", "ops": "10.213.7.3", "view": "10.213.7.4"}[host]
 

@@ -1,10 +1,10 @@
-"""offline.demo: the wait for the services (a setting, naming only the missing ones) and the progress lines (issue 13)."""
+"""orchestration.demo: the wait for the services (a setting, naming only the missing ones) and the progress lines (issue 13)."""
 
 import pytest
 
 from common.config import load_settings
 from common.errors import ClarkeError, ConfigError
-from offline import demo
+from orchestration import demo
 
 NAMES = ["router", "recorder", "bridge", "controller", "trajectory", "planner", "actuator-sim"]
 

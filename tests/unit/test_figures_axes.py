@@ -1,4 +1,4 @@
-"""offline.figures: Fig. 8's title says no loop (it is the plan); Fig. 9 has one time axis in every column (issue 13)."""
+"""recordings.figures: Fig. 8's title says no loop (it is the plan); Fig. 9 has one time axis in every column (issue 13)."""
 
 import numpy as np
 import pytest
@@ -7,8 +7,8 @@ pytest.importorskip("matplotlib")
 
 from common.robot import paper_demo  # noqa: E402
 from common.simulation import plan_demo_motion, simulate  # noqa: E402
-from offline import figures  # noqa: E402
-from offline.recording import Stream, read_recording, write_simulation  # noqa: E402
+from recordings import figures  # noqa: E402
+from recordings.recording import Stream, read_recording, write_simulation  # noqa: E402
 
 HOLD_NS = 8_000_000_000      # a networked run's recording starts with the services, 8 s before the motion
 

@@ -10,8 +10,8 @@ from common.kinematics import chain_shape
 from common.robot import paper_demo
 from common.simulation import plan_demo_motion, simulate
 from foxglove_decode import decoder
-from offline.foxglove_export import export_foxglove
-from offline.recording import read_recording, write_simulation
+from recordings.foxglove_export import export_foxglove
+from recordings.recording import read_recording, write_simulation
 from services.foxglove_view import quaternion
 
 TOLERANCE_M = 1e-4
@@ -111,10 +111,10 @@ def test_quaternion_round_trips_every_branch():
 def test_the_shipped_layout_is_current_and_names_only_exported_channels(exported):
     import json
 
-    from offline import foxglove_layout
+    from recordings import foxglove_layout
 
     assert foxglove_layout.SHIPPED.read_text() == foxglove_layout.text(), \
-        "docs/foxglove/clarke-layout.json is out of date: run python -m offline.foxglove_layout"
+        "docs/foxglove/clarke-layout.json is out of date: run python -m recordings.foxglove_layout"
     _, _, _, info, _, _ = exported
     topics = {ch.topic for ch in info.channels.values()}
     named = set()

@@ -14,7 +14,7 @@ from cli.options import OPTIONS, check_options
 from common import limits
 from common.errors import ConfigError
 from common.robot import load_robot, paper_demo, parse_toml, robot_from_dict
-from offline.recording import robot_from_metadata
+from recordings.recording import robot_from_metadata
 
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = sorted([*ROOT.glob("examples/robots/*.toml"), *ROOT.glob("common/data/*.toml")])

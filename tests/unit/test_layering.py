@@ -1,4 +1,4 @@
-"""Import layering: services/ never imports offline/ (offline imports services); the MCAP writer is shared."""
+"""Import layering: services/ never imports the packages that run or examine the system; the MCAP writer is shared."""
 
 import ast
 from pathlib import Path
@@ -16,14 +16,17 @@ def _imported_modules(path: Path) -> set[str]:
     return names
 
 
+ABOVE_SERVICES = {"orchestration", "recordings", "benchmarks", "testbed", "certificates"}
+
+
 def test_no_module_of_services_imports_offline():
-    offenders = {str(p.relative_to(ROOT)): sorted(m for m in _imported_modules(p) if m.split(".")[0] == "offline")
+    offenders = {str(p.relative_to(ROOT)): sorted(m for m in _imported_modules(p) if m.split(".")[0] in ABOVE_SERVICES)
                  for p in sorted((ROOT / "services").glob("*.py"))}
     assert {k: v for k, v in offenders.items() if v} == {}
 
 
 def test_offline_recording_re_exports_the_writer_of_services():
-    from offline import recording
+    from recordings import recording
     from services import recording_writer
 
     for name in recording_writer.__all__:

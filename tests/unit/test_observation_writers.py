@@ -18,7 +18,7 @@ import pytest
 
 from common import keys, schema
 from common.robot import paper_demo
-from offline.recording import read_recording, recover_recording
+from recordings.recording import read_recording, recover_recording
 from robot_bridge.bus import CandumpLog
 from robot_bridge.can_ids import Frame
 from services import observation_writer as ow

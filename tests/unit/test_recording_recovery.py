@@ -1,4 +1,4 @@
-"""Crash-safe recordings (offline/recording.py): chunks bounded in time and size, and files cut short read back.
+"""Crash-safe recordings (recordings/recording.py): chunks bounded in time and size, and files cut short read back.
 
 A writer killed at any moment leaves a prefix of its file. These tests cut a finished
 recording at many byte offsets (every offset of the header and metadata, both sides of every
@@ -26,7 +26,7 @@ from mcap.writer import Writer
 from common import keys, schema
 from common.errors import ClarkeError
 from common.robot import paper_demo
-from offline.recording import CHUNK_SPAN_S, McapRecorder, read_recording, recover_recording
+from recordings.recording import CHUNK_SPAN_S, McapRecorder, read_recording, recover_recording
 
 ROOT = Path(__file__).resolve().parents[2]
 ROBOT = paper_demo(2)
@@ -151,7 +151,7 @@ def test_recover_writes_a_complete_indexed_copy_of_every_whole_chunk(complete, t
 
 def test_a_complete_file_is_read_through_its_index(complete, monkeypatch):
     """A file with an intact summary is read through its chunk index, never scanned as a stream."""
-    from offline import recording
+    from recordings import recording
 
     def no_scan(*args):
         raise AssertionError("a complete file was scanned as a stream")

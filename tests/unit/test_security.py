@@ -10,7 +10,7 @@ import pytest
 from common.config import Settings
 from common.errors import ConfigError
 from common.security import ROLES, acl, session_security
-from offline.certs import make_certs, make_credentials
+from certificates.certs import make_certs, make_credentials
 
 ACL = acl("demo", ["robot", "ops"])
 

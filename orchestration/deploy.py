@@ -1,7 +1,7 @@
 """Where a networked run's processes go, how they reach Zenoh, and how to talk to them.
 
 Shared by ``clarke demo`` and the multi-host tests: one host on loopback (:class:`Placement`)
-or three hosts as network namespaces (:class:`HostsPlacement`, on :mod:`offline.hosts`), with
+or three hosts as network namespaces (:class:`HostsPlacement`, on :mod:`testbed.hosts`), with
 or without the security profile (:func:`prepare_security`). Every process is ``clarke run
 <service>`` with its settings in the environment; one-shot tools (``clarke status``, ``clarke
 goto``) run as subprocesses on their role's host (:func:`run_tool`).
@@ -152,7 +152,7 @@ class Placement:
 
 
 class HostsPlacement(Placement):
-    """Three hosts as network namespaces (:mod:`offline.hosts`), a router on ``robot`` and ``ops``.
+    """Three hosts as network namespaces (:mod:`testbed.hosts`), a router on ``robot`` and ``ops``.
 
     Services are Zenoh clients of their host's router on ``tcp/127.0.0.1:7447`` inside the
     host: all of a host's traffic passes its router, the one place that authenticates and
@@ -177,12 +177,12 @@ class HostsPlacement(Placement):
 
     def proxy_argv(self) -> list[str]:
         """The delay proxy on ``ops`` that the ``ops`` router's link to ``robot`` passes (with ``link_proxy``)."""
-        return [sys.executable, "-m", "offline.delay_proxy", "--listen", f"127.0.0.1:{self.PROXY_PORT}",
+        return [sys.executable, "-m", "testbed.delay_proxy", "--listen", f"127.0.0.1:{self.PROXY_PORT}",
                 "--upstream", f"{self.hosts.address('robot')}:7448", "--control", f"127.0.0.1:{self.PROXY_CONTROL_PORT}"]
 
     def proxy(self, **cmd) -> dict:
         """Send one command to the link's delay proxy (from inside ``ops``); its reply."""
-        code = ("import json, sys; from offline.delay_proxy import control; "
+        code = ("import json, sys; from testbed.delay_proxy import control; "
                 f"print(json.dumps(control('127.0.0.1', {self.PROXY_CONTROL_PORT}, **json.loads(sys.argv[1]))))")
         done = self.hosts.run("ops", [sys.executable, "-c", code, json.dumps(cmd)], capture_output=True, text=True,
                               timeout=20)
@@ -247,7 +247,7 @@ def prepare_security(folder: Path, net=None) -> Path:
     """A CA, the routers' certificates (with the hosts' addresses), ``view``'s client certificate and every role's credentials in ``folder``."""
     from common.security import ROLES
 
-    from .certs import make_certs, make_credentials
+    from certificates.certs import make_certs, make_credentials
 
     names = {h: ([net.address(h)] if net else []) for h in ("robot", "ops")}
     make_certs(folder, names, overwrite=True, clients=["view"])

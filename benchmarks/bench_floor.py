@@ -18,7 +18,7 @@ import subprocess
 import sys
 import time
 
-from .deploy import free_port
+from orchestration.deploy import free_port
 
 _PEER = """
 import json, sys, time, zenoh

@@ -10,7 +10,7 @@
                        constant-curvature backbone of the whole robot
 =====================  ===================================================================
 
-Every figure reads only a :class:`offline.recording.Recording`; nothing is re-simulated.
+Every figure reads only a :class:`recordings.recording.Recording`; nothing is re-simulated.
 Time axes start (t = 0) at the synchronized motion's ``start_stamp`` (else the first message),
 so absolute wall-clock stamps of a networked run, with its hold before the motion at negative
 times, and the zero-based stamps of a simulation plot alike. Segments are
@@ -21,10 +21,10 @@ The module selects the non-interactive ``Agg`` backend on import, so it works he
 
 matplotlib is an optional extra (``pip install 'clarke-framework[figures]'``; ``bin/clarke``'s
 venv has it, the service image does not). Without it, importing this module raises
-:class:`~offline.figures_optional.FiguresUnavailable`, a :class:`~common.errors.ClarkeError`
+:class:`~recordings.figures_optional.FiguresUnavailable`, a :class:`~common.errors.ClarkeError`
 that is also an :class:`ImportError`: ``clarke plot`` stops with one line naming the extra
 (exit code 2), while ``simulate`` and ``demo`` skip the figures with one line and write
-everything else (:func:`offline.simulate.draw_or_skip`). Nothing of ``services/`` or
+everything else (:func:`orchestration.simulate.draw_or_skip`). Nothing of ``services/`` or
 ``robot_bridge/`` imports this module.
 """
 
@@ -35,7 +35,7 @@ import math
 from pathlib import Path
 
 from common.errors import ClarkeError, ValidationError
-from offline.figures_optional import (FIG8_NAME, FIG9_NAME, FIG10_NAME, FIGURES_EXTRA_HINT,  # noqa: F401
+from recordings.figures_optional import (FIG8_NAME, FIG9_NAME, FIG10_NAME, FIGURES_EXTRA_HINT,  # noqa: F401
                                       FiguresUnavailable)
 
 try:
@@ -50,7 +50,7 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from common.kinematics import chain_backbone  # noqa: E402
-from offline.recording import Recording, Stream, read_recording  # noqa: E402
+from recordings.recording import Recording, Stream, read_recording  # noqa: E402
 
 log = logging.getLogger(__name__)
 

@@ -5,7 +5,7 @@ bottom, in the manner of the paper's Fig. 9: rho_Re and rho_Im per segment, desi
 against measured (solid); the tracking error |desired - measured| per segment; the status
 table of every service (holding, silent nodes, faults).
 
-Regenerate after changing the channels: ``.venv/bin/python -m offline.foxglove_layout``
+Regenerate after changing the channels: ``.venv/bin/python -m recordings.foxglove_layout``
 (``--check`` exits 1 when the shipped file differs; a unit test runs it).
 """
 
@@ -61,7 +61,7 @@ def main(argv: list[str]) -> int:
     """Write the shipped layout, or with ``--check`` say whether it is current."""
     if "--check" in argv:
         current = SHIPPED.is_file() and SHIPPED.read_text() == text()
-        print(f"{SHIPPED}: {'current' if current else 'out of date: run python -m offline.foxglove_layout'}")
+        print(f"{SHIPPED}: {'current' if current else 'out of date: run python -m recordings.foxglove_layout'}")
         return 0 if current else 1
     SHIPPED.parent.mkdir(parents=True, exist_ok=True)
     SHIPPED.write_text(text())

@@ -29,7 +29,7 @@ from common.stats_identity import decode_stats
 from .bench_floor import account, delivery_cost, start_router, stop, zenoh_counts
 from .bench_lean_chain import describe as describe_lean
 from .bench_lean_chain import lean_chain
-from .deploy import free_port
+from orchestration.deploy import free_port
 
 ROBOT = "bench"
 
@@ -344,7 +344,7 @@ LEAN_RUNS = ((4, 0.01, 2), (4, 0.001, 2), (4, 0.001, 1), (8, 0.001, 1))
 
 
 def zenoh_floor(seconds: float = 5.0) -> dict:
-    """:func:`offline.bench_floor.delivery_cost` at the chain's 100 Hz on 8 keys, via a router of its own."""
+    """:func:`benchmarks.bench_floor.delivery_cost` at the chain's 100 Hz on 8 keys, via a router of its own."""
     router, endpoint = start_router()
     try:
         return delivery_cost(endpoint, rate_hz=100.0, keys=8, seconds=seconds)
@@ -457,7 +457,7 @@ def run(segment_counts=(1, 2, 4, 8, 12), seconds: float = 8.0, progress=print, r
     progress(f"== the Zenoh floor: {cost['keys']} keys x {cost['rate_hz']:g} Hz between two processes, empty callback")
     progress(f"  CPU per delivered message {cost['deliver_us']:6.1f} us, per put {cost['put_us']:6.1f} us "
              f"({cost['messages_per_s']:.0f} messages/s)")
-    progress("== the lean chain: the chain's traffic with the least Python per message (offline/bench_lean_chain.py)")
+    progress("== the lean chain: the chain's traffic with the least Python per message (benchmarks/bench_lean_chain.py)")
     results["lean_chain"] = []
     for segments, ts, feedback in LEAN_RUNS:
         row = lean_chain(segments, ts, feedback, seconds=min(seconds, 6.0), realtime_priority=realtime_priority)

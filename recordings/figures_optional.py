@@ -3,18 +3,19 @@
 matplotlib belongs to the extra ``figures`` (``pip install 'clarke-framework[figures]'``). A
 plain ``pip install clarke-framework`` lacks it; ``clarke simulate`` and ``clarke demo`` then
 write everything else (recordings, bus log, ``summary.json``, ``recording.foxglove.mcap``) and
-print :func:`skipped_line` (:func:`offline.simulate.draw_or_skip`). ``clarke plot``, whose only
+print :func:`skipped_line` (:func:`orchestration.simulate.draw_or_skip`). ``clarke plot``, whose only
 job is the figures, still stops with :class:`FiguresUnavailable` (exit code 2), which
-:mod:`offline.figures` raises on import. A leaf: it imports nothing of ``offline``.
+:mod:`recordings.figures` raises on import. A leaf: it imports nothing of
+``recordings``.
 """
 
 from __future__ import annotations
 
 from common.errors import ClarkeError
 
-#: How to get what :mod:`offline.figures` needs, as the messages say it.
+#: How to get what :mod:`recordings.figures` needs, as the messages say it.
 FIGURES_EXTRA_HINT = "pip install 'clarke-framework[figures]'"
-#: The PNG files of :func:`offline.figures.draw_all`, in the order Fig. 8, 9, 10.
+#: The PNG files of :func:`recordings.figures.draw_all`, in the order Fig. 8, 9, 10.
 FIG8_NAME, FIG9_NAME, FIG10_NAME = "fig8_clarke.png", "fig9_tracking.png", "fig10_sequence.png"
 FIGURE_NAMES = (FIG8_NAME, FIG9_NAME, FIG10_NAME)
 

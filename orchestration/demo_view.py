@@ -1,7 +1,7 @@
 """Watching a running ``clarke demo``: the commands that reach its router, and ``--viewer``.
 
 The demo's router listens on a free loopback port chosen at start
-(:func:`offline.deploy.free_port`), so a tool started next to it with the default endpoint
+(:func:`orchestration.deploy.free_port`), so a tool started next to it with the default endpoint
 finds nothing. :func:`connect_lines` are the exact commands, printed among the demo's first
 lines, that connect ``clarke status`` or ``clarke run viewer`` to this run (with its robot file
 and, under ``--security on``, the viewer role's credentials).
@@ -88,7 +88,7 @@ def clarke_command() -> str:
 def connect_lines(placement: Placement, robot_file: str | None) -> list[str]:
     """The shell commands that connect ``clarke status`` and ``clarke run viewer`` to the demo's routers.
 
-    Run as the ``viewer`` role on its host (:meth:`~offline.deploy.Placement.tool`): the endpoint,
+    Run as the ``viewer`` role on its host (:meth:`~orchestration.deploy.Placement.tool`): the endpoint,
     the security settings when security is on (a line with ``CLARKE_SECURITY=off`` only when the
     caller's environment says otherwise), and ``CLARKE_ROBOT_FILE`` for a robot file of one's own.
     """

@@ -32,13 +32,13 @@ KEY = "clarke/bench/0/measured"
 
 
 def _settings_env(connect: str, mode: str, security_dir: Path | None, role: str, host: str | None) -> dict:
-    from offline.deploy import security_env
+    from orchestration.deploy import security_env
 
     return {"CLARKE_ZENOH_CONNECT": connect, "CLARKE_ZENOH_MODE": mode, **security_env(security_dir, role, host)}
 
 
 def _endpoint_main(argv: list[str]) -> int:
-    """``python -m offline.bench_paths pub|sub ROLE COUNT RATE``, settings from the environment."""
+    """``python -m benchmarks.bench_paths pub|sub ROLE COUNT RATE``, settings from the environment."""
     import msgpack
 
     from common.config import load_settings
@@ -79,7 +79,7 @@ def _endpoint_main(argv: list[str]) -> int:
 
 
 def _pair(sub_cmd, pub_cmd, sub_env, pub_env, count: int, rate: float) -> list[float]:
-    argv = [sys.executable, "-m", "offline.bench_paths"]
+    argv = [sys.executable, "-m", "benchmarks.bench_paths"]
     base = dict(os.environ, PYTHONUNBUFFERED="1", CLARKE_LOG_LEVEL="WARNING")
     sub = subprocess.Popen(sub_cmd(argv + ["sub", "planner", str(count), str(rate)]), env={**base, **sub_env},
                            stdout=subprocess.PIPE, text=True)
@@ -107,7 +107,7 @@ def _figures(name: str, lat: list[float]) -> dict:
 
 def run(count: int = 2000, rate_hz: float = 200.0, hosts: bool = True, progress=print) -> list[dict]:
     """Measure every path; one row of figures per path (the three-host rows need root)."""
-    from offline.deploy import Placement, Procs, free_port, prepare_security
+    from orchestration.deploy import Placement, Procs, free_port, prepare_security
 
     rows = []
     same = lambda argv: argv  # noqa: E731
@@ -139,8 +139,8 @@ def run(count: int = 2000, rate_hz: float = 200.0, hosts: bool = True, progress=
 
 
 def _three_hosts(tmp: Path, count: int, rate_hz: float, progress) -> list[dict]:
-    from offline.deploy import HostsPlacement, Procs, prepare_security
-    from offline.hosts import Hosts, check_root
+    from orchestration.deploy import HostsPlacement, Procs, prepare_security
+    from testbed.hosts import Hosts, check_root
 
     check_root("clarke bench-paths (three hosts)")
     rows = []

@@ -1,6 +1,6 @@
 """Profile the bridge chain's processes with py-spy while it runs (issue 12's "profile first").
 
-``python -m offline.profile_chain [--segments 4] [--seconds 10] [--rate 100] [--plant bridge|sim-plant]
+``python -m benchmarks.profile_chain [--segments 4] [--seconds 10] [--rate 100] [--plant bridge|sim-plant]
 [--out DIR]`` starts the chain of ``clarke bench-net`` (router, bridge with its simulated bus or the
 stand-in plant of its 1 kHz rows, controller, trajectory, planner), sends every segment on a motion, and samples each service at once with
 ``py-spy record --gil --format raw`` (py-spy is a test dependency), which samples the thread
@@ -23,7 +23,8 @@ from pathlib import Path
 
 from .bench_net import _cpu_s, _start_bridge_chains, _System
 
-PROJECT = ("common/", "services/", "robot_bridge/", "offline/", "cli/")
+PROJECT = ("common/", "services/", "robot_bridge/", "simulators/", "orchestration/", "recordings/", "benchmarks/",
+           "testbed/", "certificates/", "cli/")
 
 
 def _frames(line: str) -> tuple[list[str], int]:

@@ -33,14 +33,14 @@ Control: newline-delimited JSON on a control port, one reply line per command (s
 after the command (:meth:`_Proxy.state`), or ``{"ok": false, "error": "..."}``. The control
 port has no authentication; it must be on a loopback address or the listen host.
 
-Process: ``python -m offline.delay_proxy --listen HOST:PORT --upstream HOST:PORT
+Process: ``python -m testbed.delay_proxy --listen HOST:PORT --upstream HOST:PORT
 [--control HOST:PORT] [--delay-ms D] [--jitter-ms J] [--seed N]`` prints one line
 ``delay proxy listening on HOST:PORT -> HOST:PORT ...`` (with the ports bound, so port 0
 works) and runs until SIGTERM or SIGINT. In-process: :class:`DelayProxy` runs the same event
 loop in a daemon thread. One asyncio loop serves every connection; a direction is a queue
 and at most one timer, never a thread.
 
-Measured (:func:`offline.bench_proxy.measure_overhead`, the proxy as its own process at
+Measured (:func:`testbed.bench_proxy.measure_overhead`, the proxy as its own process at
 delay 0; loopback, 2 vCPUs shared with other engineers' runs (load average 1-3), Linux 6.18,
 CPython 3.11; the ranges are over 8 runs):
 
@@ -208,7 +208,7 @@ def _milliseconds(text: str) -> float:
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m offline.delay_proxy",
+        prog="python -m testbed.delay_proxy",
         description="TCP proxy adding delay/jitter, partitions (blackhole) and resets to a link.")
     parser.add_argument("--listen", required=True, type=_host_port, metavar="HOST:PORT",
                         help="address to accept connections on (port 0: any free port)")

@@ -18,11 +18,10 @@ from pathlib import Path
 from common.limits import check_duration, check_seed, check_simulated_samples
 from common.robot import RobotConfig, load_robot
 from common.simulation import Motion, plan_demo_motion, simulate
-
-from .figures_optional import FiguresUnavailable, skipped_line
-from .foxglove_export import export_beside
-from .recording import read_recording, write_simulation
-from .summary import format_table, summarize
+from recordings.figures_optional import FiguresUnavailable, skipped_line
+from recordings.foxglove_export import export_beside
+from recordings.recording import read_recording, write_simulation
+from recordings.summary import format_table, summarize
 
 log = logging.getLogger(__name__)
 
@@ -40,14 +39,14 @@ def check_run_length(robot: RobotConfig, motion: Motion, settle_s: float) -> int
 
 
 def draw_or_skip(closed, out_dir: Path, open_loop=None, progress=lambda line: None) -> list[Path]:
-    """:func:`offline.figures.draw_all`, or, without matplotlib, :func:`~offline.figures_optional.skipped_line`
+    """:func:`recordings.figures.draw_all`, or, without matplotlib, :func:`~recordings.figures_optional.skipped_line`
     to ``progress`` and ``[]`` (``simulate`` and ``demo``).
 
     Only a missing matplotlib is skipped; any other error (a broken install, a bad recording)
     propagates.
     """
     try:
-        from . import figures
+        from recordings import figures
     except FiguresUnavailable:
         progress(skipped_line())
         return []

@@ -1,6 +1,6 @@
-"""The figures of :mod:`offline.delay_proxy`'s docstring: what the proxy itself adds.
+"""The figures of :mod:`testbed.delay_proxy`'s docstring: what the proxy itself adds.
 
-``python -c "from offline.bench_proxy import measure_overhead; print(measure_overhead())"`` runs the
+``python -c "from testbed.bench_proxy import measure_overhead; print(measure_overhead())"`` runs the
 proxy as a process of its own at delay 0 and compares round trips through it with direct ones.
 """
 
@@ -69,11 +69,11 @@ def measure_overhead(rounds: int = 1000, megabytes: int = 200) -> dict:
 
     Runs the proxy as its own process at delay 0 (so it does not share this interpreter's
     GIL with the echo server and the client) in front of an echo server and a sink.
-    ``python -c "from offline.bench_proxy import measure_overhead as m; print(m())"``.
+    ``python -c "from testbed.bench_proxy import measure_overhead as m; print(m())"``.
     """
     def start_proxy(upstream_port: int) -> tuple[subprocess.Popen, int]:
         """Start the proxy of the measurement in a process of its own."""
-        proc = subprocess.Popen([sys.executable, "-m", "offline.delay_proxy", "--listen", "127.0.0.1:0",
+        proc = subprocess.Popen([sys.executable, "-m", "testbed.delay_proxy", "--listen", "127.0.0.1:0",
                                  "--upstream", f"127.0.0.1:{upstream_port}"],
                                 stdout=subprocess.PIPE, text=True)
         return proc, int(proc.stdout.readline().split(" -> ")[0].rsplit(":", 1)[1])

@@ -51,7 +51,7 @@ def summarize(closed, open_loop=None, true_joints=None, true_joints_open=None) -
 
     Parameters
     ----------
-    closed : offline.recording.Recording
+    closed : recordings.recording.Recording
         The closed-loop recording.
     open_loop : Recording, optional
         The open-loop recording of the same motion, for comparison.

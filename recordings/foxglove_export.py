@@ -1,7 +1,7 @@
 """``clarke export RUN.mcap --foxglove OUT.mcap``: a recording in Foxglove's schemas.
 
 The recording (``clarke simulate`` or ``clarke demo``, complete or cut short) is read as stored
-(:func:`offline.recording.read_raw`); each segment message is validated as the services do
+(:func:`recordings.recording.read_raw`); each segment message is validated as the services do
 (:func:`common.schema.decode`) and fed, in log-time order, to the same
 :class:`services.foxglove_view.RobotView` as the live viewer, whose context writes the MCAP
 file. The scene is drawn at every ``scene_period_s`` of stamp time (default: every sample time

@@ -21,7 +21,7 @@ matches (docs/security.md):
   that the process may open a TLS link; its rights come from its user and password.
 
 A host label has no dots, so no name a host or client is given can make one kind's CN equal
-another's. Only router processes get router keys; no service gets one (``offline.deploy``).
+another's. Only router processes get router keys; no service gets one (``orchestration.deploy``).
 
 The private keys are written unencrypted (Zenoh reads a plain PEM file) and only their owner
 may read them; for the same reason ``read_credentials`` refuses a password file that others

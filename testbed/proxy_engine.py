@@ -1,5 +1,5 @@
 """The delay proxy's engine: one asyncio event loop, each direction of a connection a
-queue with at most one timer (:mod:`offline.delay_proxy` is its interface and command line).
+queue with at most one timer (:mod:`testbed.delay_proxy` is its interface and command line).
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ same as ``clarke simulate --seed``), the planner sends the sampled goals, and th
 bus log (candump format), the same figures and ``summary.json`` as ``clarke simulate``; the
 open-loop column of Fig. 9 comes from the offline PT1 model on the same motion. Without
 matplotlib (the ``figures`` extra) one line says which figures were skipped and everything
-else is written (:func:`offline.simulate.draw_or_skip`).
+else is written (:func:`orchestration.simulate.draw_or_skip`).
 
 ``--hosts 3`` runs the same on three hosts made as network namespaces (root needed): the
 bridge, controller and a router on ``robot``; planner, trajectory, recorder and a router on
@@ -21,7 +21,7 @@ on ``ops``. ``--security on`` adds users, access control and mutual TLS between 
 Its first lines print the commands that connect ``clarke status`` and ``clarke run viewer`` to
 this run's router. ``--viewer`` runs the Foxglove viewer as one more process, prints its URL
 before the motion and, with ``--viewer-wait S``, waits up to S s for a Foxglove client
-(:mod:`offline.demo_view`).
+(:mod:`orchestration.demo_view`).
 """
 
 from __future__ import annotations
@@ -42,19 +42,18 @@ from common.errors import ClarkeError, ConfigError
 from common.limits import check_duration, check_seed
 from common.robot import load_robot, robot_from_dict
 from common.simulation import plan_demo_motion, simulate
+from recordings.foxglove_export import export_beside
+from recordings.recording import read_recording, write_simulation
+from recordings.summary import format_table, summarize
 from robot_bridge.frames import check_robot_fits_protocol
-
 from services.goto import goto
 from services.status import LiveWatch, collect_status
+from testbed.hosts import Hosts
 
 from .deploy import (HostsPlacement, Placement, Procs, free_port, live_services, prepare_security, run_tool,
                      status_report)
 from .demo_view import ViewerWatch, check_viewer_choices, connect_lines, viewer_port as choose_viewer_port
-from .foxglove_export import export_beside
-from .hosts import Hosts
-from .recording import read_recording, write_simulation
 from .simulate import check_run_length, draw_or_skip
-from .summary import format_table, summarize
 
 
 #: Seconds between two looks at the live services while the demo waits for them, and between
@@ -145,7 +144,7 @@ def _check_choices(hosts: int, security: str) -> None:
     if security not in ("off", "on"):
         raise ClarkeError(f"--security must be off or on, got {security!r}")
     if hosts == 3:
-        from .hosts import check_root
+        from testbed.hosts import check_root
         check_root("clarke demo --hosts 3")
 
 
@@ -266,7 +265,7 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
     """Run the demo; returns its summary (also written to ``summary.json``).
 
     ``link_proxy`` (3 hosts): the routers' link passes a delay proxy on ``ops``
-    (:mod:`offline.delay_proxy`). ``during_motion(run)`` is called once the goals are sent, with
+    (:mod:`testbed.delay_proxy`). ``during_motion(run)`` is called once the goals are sent, with
     ``run`` holding ``net``, ``procs``, ``placement``, ``duration`` and ``progress``: the
     multi-host tests inject their faults there. The summary's ``services`` holds every
     service's last stats (``clarke status --json``). ``bus_protocol = "canopen"``: the bridge
@@ -275,7 +274,7 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
     and the robot file's ``[services]``, as every service takes them (:mod:`common.config`).
 
     ``viewer``: the Foxglove viewer as one more process (loopback only), on ``viewer_port``
-    (None: the ``viewer_port`` setting if free, else any free port; :mod:`offline.demo_view`);
+    (None: the ``viewer_port`` setting if free, else any free port; :mod:`orchestration.demo_view`);
     its URL is printed before the motion, which waits up to ``viewer_wait_s`` [s] for a client.
 
     Every input is checked before any process starts: seed, settle time [s] and the run's

@@ -50,7 +50,7 @@ from common import keys, schema
 from common.errors import ClarkeError, ConfigError, SchemaError
 from common.limits import MAX_ROBOT_FILE_BYTES, nesting_error
 from common.robot import RobotConfig, robot_from_dict
-# The writer lives with the recorder service, which must not import offline: re-exported here.
+# The writer lives with the recorder service, which must not import recordings: re-exported here.
 from services.recording_writer import (CHUNK_BYTES, CHUNK_SPAN_S, MESSAGE_ENCODING, ROBOT_METADATA,  # noqa: F401
                                        RUN_METADATA, McapRecorder)
 
