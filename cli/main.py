@@ -218,7 +218,7 @@ def cmd_run(args) -> int:
         from common.drives import check_drives_fit
         check_drives_fit(robot)
     elif args.service in ("bridge", "actuator-sim"):
-        from robot_bridge.frames import check_robot_fits_protocol
+        from robot_bridge.clarke_can.frames import check_robot_fits_protocol
         check_robot_fits_protocol(robot)
     outputs = {"bridge": ("bus_log",), "recorder": ("recorder_path",)}.get(args.service, ())
     for name in outputs:
@@ -275,7 +275,7 @@ def _service_of(pid: int) -> str | None:
 def cmd_dbc(args) -> int:
     """``clarke dbc``: the CAN database of a robot file's frames."""
     from common.robot import load_robot
-    from robot_bridge.frames import check_robot_fits_protocol
+    from robot_bridge.clarke_can.frames import check_robot_fits_protocol
     from robot_bridge.tools.dbc import dbc_for_robot
 
     robot = load_robot(args.robot_file)

@@ -32,7 +32,7 @@ MAX_ROBOT_FILE_BYTES = 1 << 20
 #: ``node_ids`` is at 5). Deeper input made the TOML and JSON parsers raise RecursionError.
 MAX_NESTING = 8
 #: Most segments of a robot, and most joints of a segment. The CAN protocol carries at most
-#: 16 of each (robot_bridge.frames); the offline simulation and the services allow more.
+#: 16 of each (robot_bridge.clarke_can.frames); the offline simulation and the services allow more.
 MAX_SEGMENTS = 64
 MAX_JOINTS = 64
 #: Longest duration a user asks for [s]: a motion's least duration ``t_user_s``, the settle time.

@@ -45,7 +45,7 @@ from common.simulation import plan_demo_motion, simulate
 from recordings.foxglove_export import export_beside
 from recordings.recording import read_recording, write_simulation
 from recordings.summary import format_table, summarize
-from robot_bridge.frames import check_robot_fits_protocol
+from robot_bridge.clarke_can.frames import check_robot_fits_protocol
 from services.goto import goto
 from services.status import LiveWatch, collect_status
 from testbed.hosts import Hosts

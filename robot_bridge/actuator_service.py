@@ -18,7 +18,7 @@ from services.runtime import Service
 from .actuator_sim import SimulatedActuators
 from .bridge import serve_faults
 from .bus import open_bus
-from .can_ids import Kind, acceptance_filter
+from .clarke_can.can_ids import Kind, acceptance_filter
 
 
 def main(robot: RobotConfig, settings: Settings) -> int:

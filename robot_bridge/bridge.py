@@ -6,7 +6,7 @@ Pipeline per segment, in three pure stages and one bus stage:
    and never produces a frame);
 2. limits in Clarke space (:mod:`robot_bridge.limits`: workspace, then joint rate), decoded
    into joint targets with the segment's layout (eq. (6), any layout);
-3. command frames with CRC and alive counter (:mod:`robot_bridge.frames`, :mod:`robot_bridge.e2e`);
+3. command frames with CRC and alive counter (:mod:`robot_bridge.clarke_can.frames`, :mod:`robot_bridge.clarke_can.e2e`);
 4. the bus (:mod:`robot_bridge.bus`).
 
 Feedback frames are checked (CRC, counter, length: counted by outcome), and when every joint
@@ -54,9 +54,9 @@ from services.runtime import Service
 
 from .actuator_sim import SimulatedActuators
 from .bus import BusError, CanBus, open_bus
-from .can_ids import Frame, Kind, acceptance_filter, parse_id
-from .e2e import ACCEPTED, AliveCounters, E2EChecker
-from .frames import CommandPacker, accepted_feedback_position_m, decode
+from .clarke_can.can_ids import Frame, Kind, acceptance_filter, parse_id
+from .clarke_can.e2e import ACCEPTED, AliveCounters, E2EChecker
+from .clarke_can.frames import CommandPacker, accepted_feedback_position_m, decode
 from .limits import SegmentLimiter
 from .node_monitor import STARTUP_GRACE_S, NodeMonitor  # noqa: F401  (STARTUP_GRACE_S: re-exported)
 from .transmission import Transmission
@@ -431,9 +431,9 @@ class Bridge:
 
 def main(robot: RobotConfig, settings: Settings) -> int:
     """Run the robot bridge for the segments of ``settings`` until stopped (CANopen drives when
-    ``bus_protocol = "canopen"``: :mod:`robot_bridge.canopen_bridge`)."""
+    ``bus_protocol = "canopen"``: :mod:`robot_bridge.canopen402.bridge`)."""
     if settings.bus_protocol == "canopen":
-        from .canopen_bridge import main as canopen_main
+        from .canopen402.bridge import main as canopen_main
         return canopen_main(robot, settings)
     segments = settings.segment_indices(len(robot.segments))
     with Service("bridge", robot, settings, segments) as svc:

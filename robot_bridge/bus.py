@@ -22,8 +22,8 @@ python-can's ``BusABC``). Back-ends, chosen by :func:`open_bus` from configurati
 ``CanBus(interface, channel, ...)`` is kept as a call: it is :func:`open_bus`.
 
 This and :mod:`robot_bridge.virtual_bus` are the modules of the bridge that import python-can (the ``canopen`` package,
-used by :mod:`robot_bridge.canopen_master` and the simulated drives, builds on it too). Frames cross this seam as
-:class:`robot_bridge.can_ids.Frame` (plain data); errors of the bus surface as
+used by :mod:`robot_bridge.canopen402.master` and the simulated drives, builds on it too). Frames cross this seam as
+:class:`robot_bridge.clarke_can.can_ids.Frame` (plain data); errors of the bus surface as
 :class:`BusError` with the reason, never as python-can exceptions.
 """
 
@@ -43,7 +43,7 @@ import can
 from common.errors import ClarkeError
 from services.observation_writer import WriteGuard, write_all
 
-from .can_ids import Frame
+from .clarke_can.can_ids import Frame
 
 log = logging.getLogger(__name__)
 INTERFACES = ("socketcan", "virtual")

@@ -27,7 +27,7 @@ simulation. What canopen's slave side does not do the way CiA 301 wants, this mo
   asynchronous one (254, 255) at once. On SYNC (COB-ID 0x080) every operational drive samples
   its position, sends its synchronous TPDO (type 1..240: every n-th SYNC; type 0: when the
   data changed) and then applies its buffered target, all drives in one pass.
-- **CiA 402** (:mod:`robot_bridge.cia402`): the power state machine starts in *switch on
+- **CiA 402** (:mod:`robot_bridge.canopen402.cia402`): the power state machine starts in *switch on
   disabled*; only in *operation enabled* with mode 8 (cyclic synchronous position, 0x6060,
   mirrored in 0x6061) does the target drive the joint. Entering that, the position demand
   starts at the actual position (no jump). Leaving it (quick stop, disable, fault) the joint
@@ -86,8 +86,8 @@ from common.drives import INT32_MAX, INT32_MIN, JointDrive, robot_drives
 from common.errors import ValidationError
 from common.robot import RobotConfig
 
-from . import cia402 as c4
-from .cia402 import State
+from .canopen402 import cia402 as c4
+from .canopen402.cia402 import State
 
 log = logging.getLogger(__name__)
 
@@ -115,8 +115,8 @@ NOTIFIER_CYCLE_S = 0.1
 
 
 def eds_path() -> str:
-    """Path of the shipped EDS (``robot_bridge/data/clarke_drive.eds``)."""
-    return str(resources.files("robot_bridge").joinpath(EDS_NAME))
+    """Path of the shipped EDS (``robot_bridge/canopen402/data/clarke_drive.eds``)."""
+    return str(resources.files("robot_bridge.canopen402").joinpath(EDS_NAME))
 
 
 def error_register(code: int) -> int:

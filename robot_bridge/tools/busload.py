@@ -34,8 +34,8 @@ from dataclasses import dataclass
 from common.errors import ValidationError
 from common.robot import RobotConfig, paper_demo
 
-from ..can_ids import FD_LENGTHS, check_robot_fits
-from ..frames import command_lengths
+from ..clarke_can.can_ids import FD_LENGTHS, check_robot_fits
+from ..clarke_can.frames import command_lengths
 
 __all__ = ["classic_frame_bits", "fd_frame_bits", "frame_time_s", "BusLoad", "bus_load", "max_rate_hz",
            "load_table_markdown", "KINDS", "FEEDBACK_LENGTH", "HEARTBEAT_LENGTH",

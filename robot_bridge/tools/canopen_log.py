@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 import can
 import canopen
 
-from .. import cia402
-from ..canopen_master import eds_path
+from ..canopen402 import cia402
+from ..canopen402.master import eds_path
 
 _KINDS = {0x0: "nmt", 0x1: "emcy", 0x3: "tpdo1", 0x4: "rpdo1", 0xB: "sdo_tx", 0xC: "sdo_rx", 0xE: "heartbeat"}
 _PDO_FIELDS = {"rpdo1": (cia402.CONTROLWORD, cia402.TARGET_POSITION),

@@ -2,7 +2,7 @@
 
 Pure: returns text. A DBC lets standard tools (cantools, SavvyCAN, CANalyzer, Wireshark
 plugins) decode the bridge's traffic; the layout it describes is the one of
-:mod:`robot_bridge.can_ids` and :mod:`robot_bridge.frames` (``docs/can-protocol.md``).
+:mod:`robot_bridge.clarke_can.can_ids` and :mod:`robot_bridge.clarke_can.frames` (``docs/can-protocol.md``).
 
 ==================  =====================  ==========  ======================================
 message             id                     sender      signals
@@ -22,7 +22,7 @@ The database is built from cantools' own objects (:class:`cantools.database.can.
 
 Regenerate the shipped database of the paper's robot with ``python -m robot_bridge.tools.dbc``.
 
-Why the hot path does not use this database: :mod:`robot_bridge.frames` packs frames by hand
+Why the hot path does not use this database: :mod:`robot_bridge.clarke_can.frames` packs frames by hand
 (numpy / struct). Measured with ``timeit`` (best of 7 x 20000, cantools 45.1, Python 3.11, one
 classic ``CMD_S0_F0`` frame of 3 targets):
 
@@ -57,9 +57,9 @@ from cantools.database.conversion import BaseConversion
 from common.errors import ValidationError
 from common.robot import RobotConfig
 
-from ..can_ids import Kind, check_robot_fits, frame_id
-from ..e2e import COUNTER_MODULUS
-from ..frames import JOINTS_PER_FRAME, LSB_M, POSITION_MAX_M, POSITION_MIN_M, NodeState, command_lengths
+from ..clarke_can.can_ids import Kind, check_robot_fits, frame_id
+from ..clarke_can.e2e import COUNTER_MODULUS
+from ..clarke_can.frames import JOINTS_PER_FRAME, LSB_M, POSITION_MAX_M, POSITION_MIN_M, NodeState, command_lengths
 
 __all__ = ["dbc_for_robot", "database_for_robot", "message_name", "node_name", "demo_dbc_path"]
 

@@ -33,7 +33,7 @@ def frame_sets(log_path):
     """(time, segment, joint targets) per command frame set, timed by its first frame's hand-over."""
     import can
 
-    from robot_bridge import can_protocol as cp
+    from robot_bridge import clarke_can as cp
 
     first: dict[int, tuple[float, list]] = {}
     out = []

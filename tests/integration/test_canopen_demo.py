@@ -12,7 +12,7 @@ import pytest
 
 from common.drives import robot_drives
 from common.robot import paper_demo
-from robot_bridge import cia402
+from robot_bridge.canopen402 import cia402
 from robot_bridge.tools.canopen_log import pdo_values, read_log, summary
 
 from zenoh_harness import ROOT

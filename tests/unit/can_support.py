@@ -1,8 +1,8 @@
 """Test-only helpers of the CAN protocol, moved out of the product (not a test module).
 
 The inverse of the senders' packing for assertions (:func:`unpack_command`,
-:func:`unpack_feedback`, :func:`unpack_heartbeat`, on top of :func:`robot_bridge.frames.decode`)
-and the timeout query and reset of an :class:`robot_bridge.e2e.E2EChecker` (:func:`timed_out`,
+:func:`unpack_feedback`, :func:`unpack_heartbeat`, on top of :func:`robot_bridge.clarke_can.frames.decode`)
+and the timeout query and reset of an :class:`robot_bridge.clarke_can.e2e.E2EChecker` (:func:`timed_out`,
 :func:`reset`), which no product code uses: the bridge and the simulated nodes only call
 ``E2EChecker.check``.
 """
@@ -14,9 +14,9 @@ from collections.abc import Iterable
 import numpy as np
 
 from common.errors import ValidationError
-from robot_bridge.can_ids import MAX_JOINTS, Frame, Kind, _int
-from robot_bridge.e2e import E2EChecker, _time
-from robot_bridge.frames import (JOINTS_PER_FRAME, CommandFrame, FeedbackFrame, FeedbackStatus, HeartbeatFrame,
+from robot_bridge.clarke_can.can_ids import MAX_JOINTS, Frame, Kind, _int
+from robot_bridge.clarke_can.e2e import E2EChecker, _time
+from robot_bridge.clarke_can.frames import (JOINTS_PER_FRAME, CommandFrame, FeedbackFrame, FeedbackStatus, HeartbeatFrame,
                                  NodeState, decode)
 
 __all__ = ["unpack_command", "unpack_feedback", "unpack_heartbeat", "timed_out", "reset"]

@@ -20,7 +20,7 @@ from can_support import unpack_command
 from common.config import Settings
 from common.errors import ValidationError
 from common.robot import paper_demo
-from robot_bridge import can_protocol as cp
+from robot_bridge import clarke_can as cp
 from robot_bridge.actuator_sim import MAX_DELAY_S, MAX_DELAYED_FRAMES, SimulatedActuators
 from robot_bridge.bus import CanBus
 

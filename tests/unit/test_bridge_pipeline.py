@@ -15,7 +15,7 @@ from can_support import unpack_command
 from common import keys
 from common.config import Settings
 from common.robot import paper_demo
-from robot_bridge import can_protocol as cp
+from robot_bridge import clarke_can as cp
 from robot_bridge.actuator_sim import SimulatedActuators
 from robot_bridge.bridge import Bridge
 from robot_bridge.bus import CanBus

@@ -1,4 +1,4 @@
-"""CAN frames, ids, fixed point and E2E protection of the robot bridge (robot_bridge/can_ids.py, e2e.py, frames.py)."""
+"""CAN frames, ids, fixed point and E2E protection of the robot bridge (robot_bridge/clarke_can/can_ids.py, e2e.py, frames.py)."""
 
 import math
 
@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from can_support import reset, timed_out, unpack_command, unpack_feedback, unpack_heartbeat
 from common.errors import ValidationError
-from robot_bridge.can_protocol import (ACCEPTED, COUNTER_MODULUS, FD_LENGTHS, POSITION_MAX_M,
+from robot_bridge.clarke_can import (ACCEPTED, COUNTER_MODULUS, FD_LENGTHS, POSITION_MAX_M,
                                        POSITION_MIN_M, AliveCounter, AliveCounters, CommandFrame,
                                        E2EChecker, E2EStatus, FeedbackFrame, FeedbackStatus, Frame,
                                        HeartbeatFrame, Kind, NodeState, crc8_sae_j1850, decode,

@@ -29,7 +29,7 @@ from hypothesis import strategies as st
 from common.drives import robot_drives
 from common.errors import ValidationError
 from common.robot import robot_from_dict
-from robot_bridge import cia402
+from robot_bridge.canopen402 import cia402
 from robot_bridge.tools import busload
 from robot_bridge.tools.busload import (CANOPEN_LENGTHS, canopen_load, canopen_load_table_markdown,
                                         canopen_max_drives, canopen_max_rate_hz, classic_frame_bits,

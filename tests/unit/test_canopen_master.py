@@ -1,4 +1,4 @@
-"""The CANopen master (robot_bridge/canopen_master.py) against the simulated drives, in-process on
+"""The CANopen master (robot_bridge/canopen402/master.py) against the simulated drives, in-process on
 python-can's virtual bus: start-up errors, quick stop, reset, reboot. A third bus on the channel
 records every frame, as candump would."""
 
@@ -14,9 +14,9 @@ import pytest
 from common.config import Settings
 from common.drives import robot_drives
 from common.robot import paper_demo
-from robot_bridge import cia402
+from robot_bridge.canopen402 import cia402
 from robot_bridge.bus import open_bus
-from robot_bridge.canopen_master import PDO_LAYOUT, CanopenMaster, StartupError
+from robot_bridge.canopen402.master import PDO_LAYOUT, CanopenMaster, StartupError
 from robot_bridge.drive_sim import SimulatedDrives
 
 TIMEOUT_S = 10.0

@@ -18,8 +18,8 @@ import can
 import pytest
 
 from common.robot import paper_demo
-from robot_bridge import cia402
-from robot_bridge.canopen_master import PDO_LAYOUT
+from robot_bridge.canopen402 import cia402
+from robot_bridge.canopen402.master import PDO_LAYOUT
 from services.status import _drive_lines
 
 from test_canopen_master import TIMEOUT_S, Rig, _node, _rpdos
@@ -83,7 +83,7 @@ def test_a_rogue_sync_at_1_khz_faults_the_robot_within_one_cycle_naming_cob_id_0
     within two samples (10 ms each; one on an idle machine) of its first SYNC; every rogue SYNC is counted, no drive's answer to it is."""
     rig, rogue, cycling = running
     sent, t_first = 0, None
-    with caplog.at_level(logging.ERROR, logger="robot_bridge.canopen_master"):
+    with caplog.at_level(logging.ERROR, logger="robot_bridge.canopen402.master"):
         end = time.monotonic() + 0.3
         while time.monotonic() < end:
             if t_first is None:
@@ -112,7 +112,7 @@ def test_a_rogue_sync_at_1_khz_faults_the_robot_within_one_cycle_naming_cob_id_0
 def test_an_rpdo_to_a_drive_from_another_node_faults_that_drive_naming_its_cob_id(running, caplog):
     rig, rogue, cycling = running
     node = _node(rig, 0, 2)
-    with caplog.at_level(logging.ERROR, logger="robot_bridge.canopen_master"):
+    with caplog.at_level(logging.ERROR, logger="robot_bridge.canopen402.master"):
         send(rogue, cia402.RPDO1_BASE + node, PDO_LAYOUT.pack(cia402.CW_ENABLE_OPERATION, 12345))
         assert wait(lambda: rig.master.faults)
     assert rig.master.faults == {"S0J2": "foreign_rpdo"}
@@ -134,7 +134,7 @@ def test_two_tpdos_of_one_drive_for_one_sync_fault_that_drive(running):
 def test_with_fault_on_foreign_off_foreign_frames_are_counted_and_logged_once_not_faulted(running, caplog):
     rig, rogue, cycling = running
     rig.master.fault_on_foreign = False
-    with caplog.at_level(logging.ERROR, logger="robot_bridge.canopen_master"):
+    with caplog.at_level(logging.ERROR, logger="robot_bridge.canopen402.master"):
         for _ in range(50):
             send(rogue, cia402.SYNC_COB_ID)
             time.sleep(0.001)
@@ -200,7 +200,7 @@ def test_the_doc_names_every_fault_reason_and_that_the_heartbeat_state_byte_is_l
 
 
 def test_bus_watch_a_late_drive_answering_every_sync_is_not_extra_and_a_silence_is_forgotten():
-    from robot_bridge.canopen_watch import BusWatch, tpdo_window
+    from robot_bridge.canopen402.watch import BusWatch, tpdo_window
 
     watch = BusWatch([1, 2], 127, window=5)
     for _ in range(4):

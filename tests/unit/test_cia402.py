@@ -1,10 +1,10 @@
-"""The CiA 402 tables (robot_bridge/cia402.py) and the master's interpolation period."""
+"""The CiA 402 tables (robot_bridge/canopen402/cia402.py) and the master's interpolation period."""
 
 import pytest
 
-from robot_bridge import cia402
-from robot_bridge.cia402 import State
-from robot_bridge.canopen_master import StartupError, _interpolation_period
+from robot_bridge.canopen402 import cia402
+from robot_bridge.canopen402.cia402 import State
+from robot_bridge.canopen402.master import StartupError, _interpolation_period
 
 
 @pytest.mark.parametrize("state", list(State))

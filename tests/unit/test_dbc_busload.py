@@ -12,7 +12,7 @@ cantools = pytest.importorskip("cantools")
 from can_support import unpack_command, unpack_feedback  # noqa: E402
 from common.errors import ValidationError  # noqa: E402
 from common.robot import RobotConfig, make_segment, paper_demo  # noqa: E402
-from robot_bridge.can_protocol import (FD_LENGTHS, AliveCounters, FeedbackStatus, Kind, NodeState,  # noqa: E402
+from robot_bridge.clarke_can import (FD_LENGTHS, AliveCounters, FeedbackStatus, Kind, NodeState,  # noqa: E402
                                        frame_id, pack_command, pack_feedback, pack_heartbeat)
 from robot_bridge.tools.busload import (bus_load, classic_frame_bits, fd_frame_bits, frame_time_s,  # noqa: E402
                                         load_table_markdown, max_rate_hz)

@@ -26,9 +26,9 @@ from common.config import Settings
 from common.drives import robot_drives
 from common.errors import ConfigError, ValidationError
 from common.robot import paper_demo
-from robot_bridge import cia402 as c4
+from robot_bridge.canopen402 import cia402 as c4
 from robot_bridge import drive_sim_service
-from robot_bridge.cia402 import State
+from robot_bridge.canopen402.cia402 import State
 from robot_bridge.drive_sim import SimulatedDrives, eds_path
 
 TIMEOUT_S = 5.0
@@ -491,9 +491,9 @@ def test_faults_queryable_answers_and_a_bad_request_changes_nothing(rig):
 
 
 def test_the_projects_canopen_master_starts_moves_and_sees_a_fault():
-    """robot_bridge.canopen_master against the simulated drives, both on one virtual bus."""
+    """robot_bridge.canopen402.master against the simulated drives, both on one virtual bus."""
     from robot_bridge.bus import open_bus
-    from robot_bridge.canopen_master import CanopenMaster
+    from robot_bridge.canopen402.master import CanopenMaster
 
     robot, channel = paper_demo(1), f"drive-sim-{uuid.uuid4().hex}"
     bus, sim_bus = open_bus("virtual", channel), can.Bus(interface="virtual", channel=channel)

@@ -20,7 +20,7 @@ import can
 from common.drives import robot_drives
 from common.robot import paper_demo
 from robot_bridge.bus import open_bus
-from robot_bridge.canopen_master import CanopenMaster
+from robot_bridge.canopen402.master import CanopenMaster
 from services.log_format import configure
 from services.stats import Stats
 
@@ -79,7 +79,7 @@ def test_an_emcy_flood_is_counted_exactly_and_logged_a_few_times(capsys):
             total += int(summary.group(1)) if summary else 1 + (int(more.group(1)) if more else 0)
         assert total == FRAMES and len(lines) <= 3, lines
         assert len(master.detail()["emcy"]) == 8     # the latest, bounded
-        from robot_bridge.canopen_master import EMCY_KEPT
+        from robot_bridge.canopen402.master import EMCY_KEPT
         kept = {len(node.emcy.log) for node in master.network.nodes.values()}
         assert kept and max(kept) <= EMCY_KEPT, f"the canopen library keeps {sorted(kept)} EMCY entries per drive"
     finally:

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from common.errors import ValidationError
-from robot_bridge.can_ids import Kind, frame_id
-from robot_bridge.e2e import AliveCounters, E2EChecker, e2e_crc, e2e_crc_from, id_crc_state
-from robot_bridge.frames import (CommandPacker, FeedbackStatus, accepted_feedback_position_m, decode, pack_command,
+from robot_bridge.clarke_can.can_ids import Kind, frame_id
+from robot_bridge.clarke_can.e2e import AliveCounters, E2EChecker, e2e_crc, e2e_crc_from, id_crc_state
+from robot_bridge.clarke_can.frames import (CommandPacker, FeedbackStatus, accepted_feedback_position_m, decode, pack_command,
                                  pack_feedback)
 
 
@@ -64,7 +64,7 @@ def test_an_accepted_feedback_frames_position_is_decodes():
 
 
 def test_the_checker_classifies_as_before_with_its_id_cache_full(monkeypatch):
-    import robot_bridge.e2e as e2e
+    import robot_bridge.clarke_can.e2e as e2e
     monkeypatch.setattr(e2e, "_ID_CACHE", 3)     # cleared every few ids: the verdicts stay the same
     checker = E2EChecker()
     for k in range(30):

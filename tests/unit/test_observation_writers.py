@@ -20,7 +20,7 @@ from common import keys, schema
 from common.robot import paper_demo
 from recordings.recording import read_recording, recover_recording
 from robot_bridge.bus import CandumpLog
-from robot_bridge.can_ids import Frame
+from robot_bridge.clarke_can.can_ids import Frame
 from services import observation_writer as ow
 from services.observation_writer import GuardedStreamHandler, WriteGuard
 from services.recording_writer import McapRecorder

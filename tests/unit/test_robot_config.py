@@ -273,7 +273,7 @@ def test_robot_config_defaults_are_table_i():
 
 from common.config import (Settings, check_endpoint, check_settings_for_robot, load_service_config,  # noqa: E402
                            load_settings, parse_nodes)
-from robot_bridge.can_protocol import POSITION_MAX_M, check_robot_fits_protocol  # noqa: E402
+from robot_bridge.clarke_can import POSITION_MAX_M, check_robot_fits_protocol  # noqa: E402
 from services import session_errors  # noqa: E402
 
 

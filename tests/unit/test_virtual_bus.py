@@ -11,7 +11,7 @@ import pytest
 
 from robot_bridge import virtual_bus
 from robot_bridge.bus import BusError, open_bus
-from robot_bridge.can_ids import Frame, Kind, acceptance_filter, frame_id
+from robot_bridge.clarke_can.can_ids import Frame, Kind, acceptance_filter, frame_id
 
 _channels = itertools.count()
 

@@ -15,7 +15,7 @@ import msgpack
 from common import keys
 from common.drives import robot_drives
 from common.robot import paper_demo
-from robot_bridge import cia402
+from robot_bridge.canopen402 import cia402
 from robot_bridge.tools.canopen_log import pdo_values, read_log
 from zenoh_harness import ROOT, Bus, Processes, free_port, wait_for
 

@@ -13,7 +13,7 @@ import time
 import pytest
 
 from canopen_system import DRIVES, FAULT_TIME_SCALE, CanopenSystem, assert_rpdos_only_to_enabled_drives
-from robot_bridge import cia402
+from robot_bridge.canopen402 import cia402
 from robot_bridge.tools.canopen_log import pdo_values
 from zenoh_harness import wait_for
 

@@ -16,7 +16,7 @@ import time
 import numpy as np
 import pytest
 
-from robot_bridge import cia402
+from robot_bridge.canopen402 import cia402
 from robot_bridge.tools.canopen_log import pdo_values, summary
 from zenoh_harness import wait_for
 

@@ -29,7 +29,7 @@ import pytest
 from common import keys
 from common.config import Settings
 from common.robot import paper_demo
-from robot_bridge import can_protocol as cp
+from robot_bridge import clarke_can as cp
 from robot_bridge.node_monitor import STALL_TICKS
 from zenoh_harness import ROOT, Bus, Processes, free_port, wait_for
 

@@ -5,7 +5,7 @@ the hold, ``measured``), with the hardware side swapped behind its two hooks:
 
 - :meth:`CanopenBridge.write_targets` turns a segment's limited joint targets into drive
   positions (``offset + polarity * counts_per_m * rho``, :mod:`common.drives`) and stores them;
-  every sample the watchdog tick ends with :meth:`~robot_bridge.canopen_master.CanopenMaster.cycle`,
+  every sample the watchdog tick ends with :meth:`~robot_bridge.canopen402.master.CanopenMaster.cycle`,
   which sends them as RPDOs followed by SYNC (so the targets of the previous command go out);
 - received frames go to the master; each TPDO answer becomes a joint position for
   :meth:`~robot_bridge.bridge.Bridge.on_joint_feedback`, so ``measured`` is published as with
@@ -33,10 +33,10 @@ from common.errors import ValidationError
 from common.robot import RobotConfig
 from services.runtime import Service
 
-from .bridge import Bridge
-from .bus import CanBus, open_bus, open_python_can_bus
-from .canopen_master import CanopenMaster, StartupError
-from .can_ids import Frame
+from ..bridge import Bridge
+from ..bus import CanBus, open_bus, open_python_can_bus
+from ..clarke_can.can_ids import Frame
+from .master import CanopenMaster, StartupError
 
 
 class CanopenBridge(Bridge):
@@ -175,8 +175,8 @@ def main(robot: RobotConfig, settings: Settings) -> int:
             if settings.bus_log:
                 bus.log_to(settings.bus_log, svc.stats, svc.make_realtime)
             if settings.can_interface == "virtual":
-                from .drive_sim import SimulatedDrives
-                from .drive_sim_service import serve_faults as serve_drive_faults
+                from ..drive_sim import SimulatedDrives
+                from ..drive_sim_service import serve_faults as serve_drive_faults
                 sim_bus = open_python_can_bus("virtual", settings.can_channel)
                 sim = SimulatedDrives(robot, settings, sim_bus, segments)
                 serve_drive_faults(svc, robot, sim)

@@ -3,8 +3,8 @@
 Owns the CRC (:func:`crc8_sae_j1850`, :func:`e2e_crc`), the sender's alive counters
 (:class:`AliveCounter`, :class:`AliveCounters`), the payload length rule of each kind and the
 receiver-side check (:class:`E2EChecker`, :class:`E2EStatus`, :data:`ACCEPTED`). Pure: no
-python-can, no bus. Ids and :class:`~robot_bridge.can_ids.Frame` are :mod:`robot_bridge.can_ids`;
-payload layouts, packing and decoding are :mod:`robot_bridge.frames`. The full contract is
+python-can, no bus. Ids and :class:`~robot_bridge.clarke_can.can_ids.Frame` are :mod:`robot_bridge.clarke_can.can_ids`;
+payload layouts, packing and decoding are :mod:`robot_bridge.clarke_can.frames`. The full contract is
 ``docs/can-protocol.md``.
 
 The E2E header of every payload (little endian)::
@@ -122,8 +122,8 @@ class AliveCounter:
 class AliveCounters:
     """One :class:`AliveCounter` per arbitration id, created on first use.
 
-    Pass it as the ``counter`` of :func:`~robot_bridge.frames.pack_command`,
-    :func:`~robot_bridge.frames.pack_feedback` or :func:`~robot_bridge.frames.pack_heartbeat`:
+    Pass it as the ``counter`` of :func:`~robot_bridge.clarke_can.frames.pack_command`,
+    :func:`~robot_bridge.clarke_can.frames.pack_feedback` or :func:`~robot_bridge.clarke_can.frames.pack_heartbeat`:
     each frame then draws the next value of its own id.
     """
 
@@ -252,7 +252,7 @@ class E2EChecker:
         ValidationError
             ``frame`` is not a :class:`Frame`, its id is not one of the protocol, or
             ``now_s`` is not finite. (Kind 0 frames are checked like the others, with any
-            length >= 2; :func:`robot_bridge.frames.decode` still rejects them.)
+            length >= 2; :func:`robot_bridge.clarke_can.frames.decode` still rejects them.)
         """
         if not isinstance(frame, Frame):
             raise ValidationError(f"frame must be a Frame, got {type(frame).__name__}")

@@ -1,17 +1,17 @@
-"""The CAN protocol between the robot bridge and the joint actuator nodes: a façade.
+"""The project's own CAN protocol between the robot bridge and the joint actuator nodes (``bus_protocol = "clarke"``).
 
-The protocol lives in three pure modules (no python-can, no bus); this one re-exports their
-public names so ``from robot_bridge import can_protocol as cp`` keeps working:
+The protocol lives in three pure modules (no python-can, no bus); this package re-exports their
+public names, so ``from robot_bridge import clarke_can as cp`` gives the whole protocol:
 
-- :mod:`robot_bridge.can_ids`: arbitration ids (:func:`frame_id`, :func:`parse_id`,
+- :mod:`robot_bridge.clarke_can.can_ids`: arbitration ids (:func:`frame_id`, :func:`parse_id`,
   :class:`Kind`), robot ids, acceptance filters, :class:`Frame`;
-- :mod:`robot_bridge.e2e`: CRC-8 SAE J1850, alive counters and the receiver-side
+- :mod:`robot_bridge.clarke_can.e2e`: CRC-8 SAE J1850, alive counters and the receiver-side
   :class:`E2EChecker` (AUTOSAR E2E profile 1);
-- :mod:`robot_bridge.frames`: int16 fixed point, frame layouts, packing, :func:`decode` and
-  :func:`check_robot_fits_protocol`.
+- :mod:`robot_bridge.clarke_can.frames`: int16 fixed point, frame layouts, packing,
+  :func:`decode` and :func:`check_robot_fits_protocol`.
 
-The full contract, with tables, is ``docs/can-protocol.md``. New code imports from the three
-modules directly.
+The full contract, with tables, is ``docs/can-protocol.md``. Code of the bridge imports from the
+three modules directly.
 """
 
 from __future__ import annotations

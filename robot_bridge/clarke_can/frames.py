@@ -2,8 +2,8 @@
 
 Owns the int16 fixed point (:func:`raw_from_position_m`), the layout of each kind, packing
 (``pack_*``), :func:`decode` and :func:`check_robot_fits_protocol`. Pure: ``robot_bridge.bus``
-is the only module that puts frames on a wire. Ids and :class:`~robot_bridge.can_ids.Frame`:
-:mod:`robot_bridge.can_ids`; CRC, alive counters, sequence check: :mod:`robot_bridge.e2e`.
+is the only module that puts frames on a wire. Ids and :class:`~robot_bridge.clarke_can.can_ids.Frame`:
+:mod:`robot_bridge.clarke_can.can_ids`; CRC, alive counters, sequence check: :mod:`robot_bridge.clarke_can.e2e`.
 The full contract, with tables, is ``docs/can-protocol.md``.
 
 Payload (little endian), protected in the manner of AUTOSAR E2E profile 1::
@@ -218,7 +218,7 @@ class CommandPacker:
     counters, fd, robot_id)`` with an :class:`AliveCounters`, byte for byte (unit-tested against
     it), and whether any target saturated. What does not change between calls is computed once:
     the ids, the payload layout of each frame (a ``struct`` format with its zero padding) and
-    each id's CRC start state (:func:`~robot_bridge.e2e.id_crc_state`); a call is plain int
+    each id's CRC start state (:func:`~robot_bridge.clarke_can.e2e.id_crc_state`); a call is plain int
     work, about a sixth of :func:`pack_command`'s (issue 12). Targets are checked as there:
     ``n`` values, each finite (else ValidationError, and no counter is drawn).
     """
@@ -384,7 +384,7 @@ def _verified(frame) -> tuple[int, int, int, int | None, int, int]:
 
 
 def accepted_feedback_position_m(frame: Frame) -> float:
-    """The position [m] of a feedback frame that :class:`~robot_bridge.e2e.E2EChecker` accepted.
+    """The position [m] of a feedback frame that :class:`~robot_bridge.clarke_can.e2e.E2EChecker` accepted.
 
     The checker has verified what :func:`decode` verifies of a feedback frame (its length, CRC
     and counter); the value is read directly, without decoding the whole frame again.
@@ -399,7 +399,7 @@ _NODE_STATES = len(NodeState)
 def decode(frame: Frame) -> CommandFrame | FeedbackFrame | HeartbeatFrame:
     """Decode any frame of the protocol, after checking its id, length and CRC.
 
-    Sequence checks (counters, timeouts) are :class:`~robot_bridge.e2e.E2EChecker`'s job, not
+    Sequence checks (counters, timeouts) are :class:`~robot_bridge.clarke_can.e2e.E2EChecker`'s job, not
     this function's.
 
     Raises
@@ -436,7 +436,7 @@ def check_robot_fits_protocol(robot: RobotConfig) -> None:
     Two limits of the protocol, checked before a bridge, simulated bus or DBC is made:
 
     - the ids address at most :data:`MAX_SEGMENTS` segments of at most :data:`MAX_JOINTS`
-      joints (:func:`~robot_bridge.can_ids.check_robot_fits`);
+      joints (:func:`~robot_bridge.clarke_can.can_ids.check_robot_fits`);
     - a joint value is an int16 at :data:`LSB_M` per LSB, :math:`|\\rho_i| \\le` 32.767 mm
       (:data:`POSITION_MAX_M`). Over the workspace :math:`\\lVert\\bar\\rho\\rVert \\le d\\,
       \\varphi_\\mathrm{max}` joint i reaches

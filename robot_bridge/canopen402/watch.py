@@ -116,7 +116,7 @@ FOREIGN_TEXT = {"foreign_sync": "a SYNC the master did not send",
 
 
 def drive_seen(drive, oldest_sync_s: float) -> dict:
-    """The states ``drive`` (a :class:`robot_bridge.canopen_master.Drive`) was last seen in:
+    """The states ``drive`` (a :class:`robot_bridge.canopen402.master.Drive`) was last seen in:
     ``nmt`` and ``nmt_seen`` (latest heartbeat), ``cia402`` and ``cia402_seen`` (latest
     statusword), bus times in s since the epoch (None: never), ``current`` and ``text``.
 

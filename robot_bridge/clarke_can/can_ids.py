@@ -4,8 +4,8 @@ Owns the arbitration ids (:func:`frame_id`, :func:`parse_id`, :class:`Kind`), th
 handling of the extended format, the E2E data id, the kernel acceptance filters
 (:func:`acceptance_filter`), the addressing limit of a robot (:func:`check_robot_fits`) and
 :class:`Frame`, one CAN data frame as plain data. Pure: no python-can, no bus. CRC, alive
-counters and the receiver's check are :mod:`robot_bridge.e2e`; fixed point, payload layouts,
-packing and decoding are :mod:`robot_bridge.frames`. The full contract is ``docs/can-protocol.md``.
+counters and the receiver's check are :mod:`robot_bridge.clarke_can.e2e`; fixed point, payload layouts,
+packing and decoding are :mod:`robot_bridge.clarke_can.frames`. The full contract is ``docs/can-protocol.md``.
 
 Frame identifiers (lower id = higher priority, so commands win arbitration over feedback)::
 

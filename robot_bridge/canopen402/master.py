@@ -30,7 +30,7 @@ the previous SYNC has not been read yet gets no RPDO1 in that cycle (its statusw
 Supervision: a drive whose statusword shows Fault (bit 3) or a following error (bit 13), a
 heartbeat timeout, a heartbeat that reports an NMT state other than operational (a stopped or
 pre-operational drive sends no PDOs), a boot-up message during the run (a reboot), or a frame
-that only a second master or a babbling node would send (:mod:`robot_bridge.canopen_watch`:
+that only a second master or a babbling node would send (:mod:`robot_bridge.canopen402.watch`:
 a SYNC, NMT command or RPDO to its drives that the master did not send, more TPDOs than SYNCs;
 ``fault_on_foreign``, default on) faults the robot: every
 drive still enabled gets Quick stop (controlword 0x0002, target = its actual position) at
@@ -56,10 +56,10 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from common.drives import BRIDGE_NODE_ID, JointDrive
 from common.errors import ClarkeError
 
+from ..bus import BusError, CanBus
+from ..clarke_can.can_ids import Frame
 from . import cia402
-from .bus import BusError, CanBus
-from .can_ids import Frame
-from .canopen_watch import FOREIGN_TEXT, BusWatch, drive_seen, tpdo_window
+from .watch import FOREIGN_TEXT, BusWatch, drive_seen, tpdo_window
 
 log = logging.getLogger(__name__)
 EMCY_KEPT = 64   # EMCY frames the canopen library keeps per drive (its log and active lists)
@@ -90,8 +90,8 @@ PDO_LAYOUT = struct.Struct("<Hi")
 
 
 def eds_path() -> str:
-    """The shipped EDS of the simulated drive (``robot_bridge/data/clarke_drive.eds``)."""
-    return str(resources.files("robot_bridge").joinpath("data/clarke_drive.eds"))
+    """The shipped EDS of the simulated drive (``robot_bridge/canopen402/data/clarke_drive.eds``)."""
+    return str(resources.files("robot_bridge.canopen402").joinpath("data/clarke_drive.eds"))
 
 
 class StartupError(ClarkeError):
