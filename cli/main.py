@@ -140,8 +140,8 @@ def cmd_bench(args) -> int:
 
 SERVICES = ("router", "planner", "trajectory", "controller", "encoder", "sim-plant", "recorder", "bridge",
             "actuator-sim", "drive-sim", "viewer")
-_SERVICE_MODULES = {"bridge": "robot_bridge.bridge", "actuator-sim": "robot_bridge.actuator_service",
-                    "drive-sim": "robot_bridge.drive_sim_service"}
+_SERVICE_MODULES = {"bridge": "robot_bridge.bridge", "actuator-sim": "simulators.actuator_service",
+                    "drive-sim": "simulators.drive_sim_service", "sim-plant": "simulators.sim_plant"}
 
 
 def _add_settings_flags(p: argparse.ArgumentParser) -> None:

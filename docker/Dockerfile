@@ -71,7 +71,7 @@ RUN set -eu \
  && rm -f "$sp"/zstandard/_cffi.*.so "$sp"/zstandard/backend_cffi.py \
  && /opt/clarke/bin/python -c "import numpy, zenoh, zstandard, lz4.frame, msgpack, can, cantools, canopen, \
         mcap.writer, mcap.reader, cryptography.x509, common.kinematics, services.runtime, robot_bridge.bridge, \
-        robot_bridge.drive_sim_service, recordings.recording, certificates.certs" \
+        simulators.drive_sim_service, recordings.recording, certificates.certs" \
  && /opt/clarke/bin/clarke --help >/dev/null
 
 # ---- root: the base without what nothing at run time reads, plus the venv and the user ----

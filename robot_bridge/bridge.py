@@ -51,8 +51,8 @@ from common.errors import SchemaError, ValidationError
 from common.layout import float_encoder
 from common.robot import RobotConfig
 from services.runtime import Service
+from simulators.actuator_sim import SimulatedActuators
 
-from .actuator_sim import SimulatedActuators
 from .bus import BusError, CanBus, open_bus
 from .clarke_can.can_ids import Frame, Kind, acceptance_filter, parse_id
 from .clarke_can.e2e import ACCEPTED, AliveCounters, E2EChecker

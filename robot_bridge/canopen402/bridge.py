@@ -175,8 +175,8 @@ def main(robot: RobotConfig, settings: Settings) -> int:
             if settings.bus_log:
                 bus.log_to(settings.bus_log, svc.stats, svc.make_realtime)
             if settings.can_interface == "virtual":
-                from ..drive_sim import SimulatedDrives
-                from ..drive_sim_service import serve_faults as serve_drive_faults
+                from simulators.drive_sim import SimulatedDrives
+                from simulators.drive_sim_service import serve_faults as serve_drive_faults
                 sim_bus = open_python_can_bus("virtual", settings.can_channel)
                 sim = SimulatedDrives(robot, settings, sim_bus, segments)
                 serve_drive_faults(svc, robot, sim)

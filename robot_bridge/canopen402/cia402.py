@@ -1,7 +1,7 @@
 """CiA 402 drive profile: the power state machine, controlword commands, statusword decoding.
 
 Pure and bus-free; used by the bridge's CANopen master (:mod:`robot_bridge.canopen402.master`)
-and by the simulated drives (:mod:`robot_bridge.drive_sim`), so both sides read the same table.
+and by the simulated drives (:mod:`simulators.drive_sim`), so both sides read the same table.
 
 The device control state machine of CiA 402 (IEC 61800-7-201), states and the statusword
 bits that identify them (mask, value):

@@ -1,4 +1,4 @@
-"""The simulated actuator bus (robot_bridge/actuator_sim.py) on python-can's virtual bus.
+"""The simulated actuator bus (simulators/actuator_sim.py) on python-can's virtual bus.
 
 Most tests drive :meth:`SimulatedActuators.tick` with a fake monotonic clock, so a stall of
 the process is exact and the expected frames can be counted; one runs the real loop with a
@@ -21,7 +21,7 @@ from common.config import Settings
 from common.errors import ValidationError
 from common.robot import paper_demo
 from robot_bridge import clarke_can as cp
-from robot_bridge.actuator_sim import MAX_DELAY_S, MAX_DELAYED_FRAMES, SimulatedActuators
+from simulators.actuator_sim import MAX_DELAY_S, MAX_DELAYED_FRAMES, SimulatedActuators
 from robot_bridge.bus import CanBus
 
 ROBOT = paper_demo()

@@ -16,7 +16,7 @@ from common import keys
 from common.config import Settings
 from common.robot import paper_demo
 from robot_bridge import clarke_can as cp
-from robot_bridge.actuator_sim import SimulatedActuators
+from simulators.actuator_sim import SimulatedActuators
 from robot_bridge.bridge import Bridge
 from robot_bridge.bus import CanBus
 from services.runtime import Inbound, Stats

@@ -17,7 +17,7 @@ from common.robot import paper_demo
 from robot_bridge.canopen402 import cia402
 from robot_bridge.bus import open_bus
 from robot_bridge.canopen402.master import PDO_LAYOUT, CanopenMaster, StartupError
-from robot_bridge.drive_sim import SimulatedDrives
+from simulators.drive_sim import SimulatedDrives
 
 TIMEOUT_S = 10.0
 

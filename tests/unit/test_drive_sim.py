@@ -1,4 +1,4 @@
-"""The simulated CiA 402 drives (robot_bridge/drive_sim.py) against a canopen master on python-can's
+"""The simulated CiA 402 drives (simulators/drive_sim.py) against a canopen master on python-can's
 virtual bus: NMT boot-up and heartbeats, SDO configuration of the PDOs, the power state
 machine, SYNC / TPDO, the PT1 response, and every fault's reaction.
 
@@ -27,9 +27,9 @@ from common.drives import robot_drives
 from common.errors import ConfigError, ValidationError
 from common.robot import paper_demo
 from robot_bridge.canopen402 import cia402 as c4
-from robot_bridge import drive_sim_service
+from simulators import drive_sim_service
 from robot_bridge.canopen402.cia402 import State
-from robot_bridge.drive_sim import SimulatedDrives, eds_path
+from simulators.drive_sim import SimulatedDrives, eds_path
 
 TIMEOUT_S = 5.0
 T1_S = 0.2

@@ -19,10 +19,10 @@ from common import keys
 from common.config import Settings
 from common.errors import ConfigError
 from common.robot import RobotConfig
+from robot_bridge.bridge import serve_fault_requests
+from robot_bridge.bus import open_python_can_bus
 from services.runtime import Service
 
-from .bridge import serve_fault_requests
-from .bus import open_python_can_bus
 from .drive_sim import FAULT_FIELDS, SimulatedDrives
 
 

@@ -50,11 +50,10 @@ from common.actuator import PT1Actuators
 from common.config import Settings
 from common.errors import ValidationError
 from common.robot import RobotConfig
-
-from .bus import BusError, CanBus
-from .clarke_can.can_ids import Frame, Kind, frame_id, parse_id
-from .clarke_can.e2e import ACCEPTED, COUNTER_MODULUS, AliveCounters, E2EChecker, e2e_crc
-from .clarke_can.frames import FeedbackStatus, NodeState, decode, pack_heartbeat, raw_from_position_m
+from robot_bridge.bus import BusError, CanBus
+from robot_bridge.clarke_can.can_ids import Frame, Kind, frame_id, parse_id
+from robot_bridge.clarke_can.e2e import ACCEPTED, COUNTER_MODULUS, AliveCounters, E2EChecker, e2e_crc
+from robot_bridge.clarke_can.frames import FeedbackStatus, NodeState, decode, pack_heartbeat, raw_from_position_m
 
 log = logging.getLogger(__name__)
 

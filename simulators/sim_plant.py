@@ -22,9 +22,8 @@ from common.actuator import PT1Joints
 from common.config import Settings
 from common.layout import float_decoder, float_encoder
 from common.robot import RobotConfig
-
-from .runtime import Service
-from .schedule import PeriodicSchedule
+from services.runtime import Service
+from services.schedule import PeriodicSchedule
 
 
 def main(robot: RobotConfig, settings: Settings) -> int:

@@ -37,7 +37,7 @@ simulation. What canopen's slave side does not do the way CiA 301 wants, this mo
   exact for the held input u (the target in metres). A drive reports ``counts(y + w)``, w
   uniform noise of ``robot.plant.noise_amplitude_m`` (seeded by ``settings.plant_seed``, the seed
   of the other simulated actuators). The start is straight unless ``settings.sim_start_clarke_m``
-  is set (decoded by each segment's layout, as in :mod:`robot_bridge.actuator_sim`).
+  is set (decoded by each segment's layout, as in :mod:`simulators.actuator_sim`).
 - **Monitoring**: in operation enabled, ``|demand - actual| > 0x6065`` (counts) at a SYNC sets
   statusword bit 13 and faults the drive with EMCY 0x8611. Every fault sends an EMCY
   (0x080 + id: code, error register 0x1001 = generic bit | class bit); a fault reset sends
@@ -85,9 +85,8 @@ from common.config import Settings
 from common.drives import INT32_MAX, INT32_MIN, JointDrive, robot_drives
 from common.errors import ValidationError
 from common.robot import RobotConfig
-
-from .canopen402 import cia402 as c4
-from .canopen402.cia402 import State
+from robot_bridge.canopen402 import cia402 as c4
+from robot_bridge.canopen402.cia402 import State
 
 log = logging.getLogger(__name__)
 

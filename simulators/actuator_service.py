@@ -13,12 +13,12 @@ from __future__ import annotations
 from common.config import Settings
 from common.errors import ConfigError
 from common.robot import RobotConfig
+from robot_bridge.bridge import serve_faults
+from robot_bridge.bus import open_bus
+from robot_bridge.clarke_can.can_ids import Kind, acceptance_filter
 from services.runtime import Service
 
 from .actuator_sim import SimulatedActuators
-from .bridge import serve_faults
-from .bus import open_bus
-from .clarke_can.can_ids import Kind, acceptance_filter
 
 
 def main(robot: RobotConfig, settings: Settings) -> int:
