@@ -118,10 +118,11 @@ class NodeMonitor:
                 self.silent.add(node)
                 self.stats.count("events", "node_silent")
                 self.log.error("node S%dJ%d silent: no heartbeat for %.0f ms (judged %.0f ms after the check "
-                               "before)", node[0], node[1], limit * 1e3, self.tick_gap_s * 1e3)
+                               "before)", node[0], node[1], limit * 1e3, self.tick_gap_s * 1e3,
+                               extra={"log_kind": node})   # rate-limited per node: each one is named
             elif not silent and node in self.silent:
                 self.silent.discard(node)
-                self.log.warning("node S%dJ%d back", *node)
+                self.log.warning("node S%dJ%d back", *node, extra={"log_kind": node})
 
     def segment_silent(self, segment: int) -> bool:
         """Whether any node of ``segment`` is silent."""

@@ -10,7 +10,7 @@ logger that reaches it: the project's own, and the libraries' that log through P
 Zenoh's Rust logger writes to the file descriptor itself; its bound is ``RUST_LOG``
 (default ``error``, :func:`services.session.open_session`; docs/services.md "Logging").
 
-A *kind* is ``(logger name, level, message template)``: ``record.msg`` when the record has
+A *kind* is ``(logger name, level, message template[, log_kind])``: ``record.msg`` when the record has
 arguments (``log.warning("EMCY from %s: %s", ...)``), otherwise the message with every number
 (a digit and the hex digits after it) replaced by ``#`` (``"Received message for unknown channel: 77"`` and
 ``"... channel: 78"`` are one kind, so are two clients' addresses). Per kind:
@@ -51,6 +51,10 @@ TEMPLATE_CHARS = 160
 _VARIABLE = re.compile(r"[0-9][0-9A-Fa-f]*")   # a number, decimal or hex (from its first digit)
 _OTHER = "\0other"
 SUMMARY_ATTR = "log_limit_summary"   # set on summary records: the filter lets them through
+#: A record's own refinement of its kind (``extra={"log_kind": node}``): lines of one template about
+#: different things a person must tell apart (which node went silent) are limited each on its own.
+#: The caller keeps it bounded (nodes, drives, segments); MAX_KINDS bounds it anyway.
+KIND_ATTR = "log_kind"
 
 
 def template(record: logging.LogRecord) -> str:
@@ -103,12 +107,12 @@ class RateLimit(logging.Filter):
         if getattr(record, SUMMARY_ATTR, False):
             return True
         now = self._clock()
-        key = (record.name, record.levelno, template(record))
+        key = (record.name, record.levelno, template(record), getattr(record, KIND_ATTR, None))
         with self._lock:
             kind = self._kinds.get(key)
             if kind is None:
                 if len(self._kinds) >= self.max_kinds:
-                    key = (record.name, record.levelno, _OTHER)
+                    key = (record.name, record.levelno, _OTHER, None)
                     kind = self._kinds.get(key)
                 if kind is None:
                     kind = self._kinds[key] = _Kind(now - self.interval_s, other=key[2] is _OTHER)
@@ -175,9 +179,14 @@ class RateLimit(logging.Filter):
             return self._suppressed
 
     def totals(self) -> dict[tuple[str, int, str], int]:
-        """Every line logged per kind ``(logger, level, template)`` (``"other"`` for the shared ones)."""
+        """Every line logged per ``(logger, level, template)`` (``"other"`` for the shared ones; the kinds
+        that a ``log_kind`` refines are summed)."""
+        out: dict[tuple[str, int, str], int] = {}
         with self._lock:
-            return {(k[0], k[1], "other" if k[2] is _OTHER else k[2]): kind.total for k, kind in self._kinds.items()}
+            for k, kind in self._kinds.items():
+                name = (k[0], k[1], "other" if k[2] is _OTHER else k[2])
+                out[name] = out.get(name, 0) + kind.total
+        return out
 
 
 def _append_count(record: logging.LogRecord, more: int, seconds: float, other: bool) -> None:

@@ -59,6 +59,17 @@ __all__ = ["MAX_LOST_GAP", "PUBLISH_QOS", "Inbound", "Outbound", "SegmentInputs"
 log = logging.getLogger("clarke.service")
 
 
+class FieldsAdapter(logging.LoggerAdapter):
+    """The service's logger: its fields (robot, service, segments) on every record, merged with a
+    call's own ``extra`` (``logging.LoggerAdapter`` drops the call's; ``log_kind`` of
+    :mod:`services.log_limit` travels there)."""
+
+    def process(self, msg, kwargs):
+        """``msg`` as it is; the call's ``extra`` over the service's fields."""
+        kwargs["extra"] = {**self.extra, **kwargs["extra"]} if kwargs.get("extra") else self.extra
+        return msg, kwargs
+
+
 class Service:
     """One service instance: session, liveliness token, description, stats, inputs, outputs.
 
@@ -69,8 +80,8 @@ class Service:
                  handle_signals: bool = True):
         self.name, self.robot, self.settings, self.segments = name, robot, settings, segments
         self.instance = instance_prefix()  # completed with the Zenoh session id on open
-        self.log = logging.LoggerAdapter(log, {"robot": robot.name, "service": name,
-                                               "segments": keys.compact_segments(segments)})
+        self.log = FieldsAdapter(log, {"robot": robot.name, "service": name,
+                                       "segments": keys.compact_segments(segments)})
         self.stats = Stats()
         attach_stats(self.stats)   # the service log (stderr) reports its write errors here too
         self.stop = threading.Event()
