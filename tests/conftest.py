@@ -1,11 +1,20 @@
-"""Shared by every test folder: makes tests/ importable (zenoh_harness)."""
+"""Shared by every test folder: makes tests/ importable (zenoh_harness), and the checkout's packages first.
+
+The test folders without ``__init__.py`` are on ``sys.path`` (pytest's default import mode), and
+some are named like the packages they test (tests/cli, tests/unit/common, ...): without the
+checkout on the path too, ``import common`` run from another folder would find such a folder as
+a namespace package before the editable install's finder is asked.
+"""
 
 import sys
 from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+_TESTS = Path(__file__).resolve().parent
+sys.path.insert(0, str(_TESTS))
+if str(_TESTS.parent) not in sys.path:
+    sys.path.insert(1, str(_TESTS.parent))
 
 
 def _netns_unavailable() -> str | None:
