@@ -19,7 +19,7 @@ the control loop's process.
 It shares python-can's channel registry (``can.interfaces.virtual.channels``): a python-can
 ``can.Bus(interface="virtual")`` on the same channel (the CANopen drive simulator, tests) sees
 our frames as ``can.Message`` and we see its frames. The registry is python-can's module state,
-not its documented API; ``tests/unit/test_virtual_bus.py`` checks both directions, so a
+not its documented API; ``tests/unit/robot_bridge/test_virtual_bus.py`` checks both directions, so a
 python-can release that changes it fails there first.
 
 Each endpoint's queue is bounded (:data:`QUEUE_FRAMES`); a frame arriving at a full queue

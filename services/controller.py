@@ -8,7 +8,7 @@ Runs the P controller with pre-compensation (``k_p`` of Table I) or the PD contr
   from its stamp to the moment of the step with the PT1 model and the commands sent meanwhile
   (:class:`common.control.DelayCompensator`): the loop then keeps its damping when
   measurements arrive late (issue 12: at Table I's ``k_p`` the uncompensated loop rings from
-  about 15 ms of delay and diverges at 25 ms, see tests/unit/test_delay_compensation.py);
+  about 15 ms of delay and diverges at 25 ms, see tests/unit/common/test_delay_compensation.py);
 - ``measured`` older than ``measured_max_age_samples`` sample times (stamp to the moment it is
   used; default 3) is rejected as ``stale``: the loop never closes on an old position;
 - no ``desired`` yet: no command (the bridge holds);

@@ -537,7 +537,7 @@ def test_worked_examples_in_the_doc_are_what_the_packers_produce():
     """Every example frame in docs/can-protocol.md ("<id>  <hex bytes>") equals the packer's output."""
     from pathlib import Path
 
-    doc = (Path(__file__).resolve().parents[2] / "docs" / "can-protocol.md").read_text(encoding="utf-8")
+    doc = (Path(__file__).resolve().parents[3] / "docs" / "can-protocol.md").read_text(encoding="utf-8")
     targets = [0.001, -0.002, 0.0005, 0.0123, -0.0001]
     frames = (pack_command(2, targets, 7)[0] + pack_command(2, targets, 7, fd=True)[0]
               + [pack_feedback(1, 3, 0.0123, FeedbackStatus.NOT_HOMED, 5),

@@ -205,5 +205,5 @@ def test_the_docs_print_the_role_table():
 
     from common.security import roles_markdown
 
-    doc = (Path(__file__).resolve().parents[2] / "docs" / "security.md").read_text()
+    doc = (Path(__file__).resolve().parents[3] / "docs" / "security.md").read_text()
     assert roles_markdown() in doc, "docs/security.md: paste common.security.roles_markdown() into the Roles section"

@@ -35,7 +35,7 @@ from robot_bridge.tools.busload import (CANOPEN_LENGTHS, canopen_load, canopen_l
                                         canopen_max_drives, canopen_max_rate_hz, classic_frame_bits,
                                         load_table_markdown)
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 DOC = ROOT / "docs" / "canopen.md"
 TABLE_START, TABLE_END = "<!-- canopen-busload-table:start -->", "<!-- canopen-busload-table:end -->"
 

@@ -23,7 +23,7 @@ from common.errors import ValidationError
 from testbed.delay_proxy import DelayProxy, control
 
 HOST = "127.0.0.1"
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 
 
 class _EchoServer:

@@ -25,7 +25,7 @@ from services.status import _drive_lines
 from test_canopen_master import TIMEOUT_S, Rig, _node, _rpdos
 
 SAMPLE_S = 0.01
-DOC = Path(__file__).resolve().parents[2] / "docs" / "canopen.md"
+DOC = Path(__file__).resolve().parents[3] / "docs" / "canopen.md"
 
 
 class Cycling:

@@ -16,7 +16,7 @@ from common.errors import ConfigError
 from common.robot import load_robot, paper_demo, parse_toml, robot_from_dict
 from recordings.recording import robot_from_metadata
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 SHIPPED = sorted([*ROOT.glob("examples/robots/*.toml"), *ROOT.glob("common/data/*.toml")])
 
 

@@ -18,7 +18,7 @@ from robot_bridge.tools.busload import (bus_load, classic_frame_bits, fd_frame_b
                                         load_table_markdown, max_rate_hz)
 from robot_bridge.tools.dbc import dbc_for_robot, demo_dbc_path  # noqa: E402
 
-DOC = Path(__file__).resolve().parents[2] / "docs" / "can-protocol.md"
+DOC = Path(__file__).resolve().parents[3] / "docs" / "can-protocol.md"
 TABLE_START, TABLE_END = "<!-- busload-table:start -->", "<!-- busload-table:end -->"
 VARIANTS = [dict(), dict(fd=True), dict(robot_id=42), dict(fd=True, robot_id=255)]
 

@@ -227,3 +227,24 @@ def test_set_interval_changes_the_processs_limiter():
         assert limiter.interval_s == 0.5 and log_limit.active() is limiter
     finally:
         log_limit.install(handler, log_limit.DEFAULT_INTERVAL_S)
+
+
+def test_a_log_kind_keeps_lines_about_different_nodes_apart_through_the_services_adapter():
+    """One template about 20 nodes: each node's first line is written (the operator sees which went silent),
+    each node's repeats are limited; the service's logger passes the call's log_kind along with its fields."""
+    from services.runtime import FieldsAdapter
+
+    rig = Rig()
+    log = FieldsAdapter(rig.log, {"robot": "demo", "service": "bridge", "segments": "0-3"})
+    nodes = [(s, j) for s in range(4) for j in range(5)]
+    for _ in range(50):
+        for node in nodes:
+            log.error("node S%dJ%d silent", *node, extra={"log_kind": node})
+    lines = rig.lines()
+    assert [line.split(" ", 2)[2] for line in lines] == [f"node S{s}J{j} silent" for s, j in nodes]
+    assert rig.limit.totals()[(rig.log.name, logging.ERROR, "node S%dJ%d silent")] == 50 * len(nodes)
+    rig.clock.t += 10.0
+    rig.limit.flush_due()                   # each node's 49 repeats in one summary line of its own
+    lines = rig.lines()
+    assert len(lines) == 2 * len(nodes) and accounted(lines) == 50 * len(nodes)
+    assert all(f"node S{s}J{j} silent" in "\n".join(lines[len(nodes):]) for s, j in nodes)

@@ -28,7 +28,7 @@ from common.errors import ClarkeError
 from common.robot import paper_demo
 from recordings.recording import CHUNK_SPAN_S, McapRecorder, read_recording, recover_recording
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 ROBOT = paper_demo(2)
 STEP_NS = 10_000_000          # 100 Hz per key
 T0_NS = 1_700_000_000_000_000_000
