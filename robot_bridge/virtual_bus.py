@@ -4,7 +4,7 @@ python-can's ``virtual`` interface hands every frame to every other bus of its c
 ``deepcopy`` of a ``can.Message``, filters it in Python after the receiver dequeued it, and wakes
 the receiver through a ``queue.Queue`` per frame. Measured on the 2-core machine (issue 12):
 25 us to send and 13 us to receive one frame, plus 7 us for each conversion to and from
-:class:`~robot_bridge.clarke_can.can_ids.Frame`. The embedded simulated bus and the bridge exchange about
+:class:`~robot_bridge.can_frame.Frame`. The embedded simulated bus and the bridge exchange about
 1600 frames per second at 100 Hz with four segments, and every microsecond of it is taken from
 the control loop's process.
 
@@ -36,8 +36,8 @@ import time
 import can
 from can.interfaces import virtual as _python_can_virtual
 
-from .bus import BusError, CanBus, CandumpLog
-from .clarke_can.can_ids import Frame
+from .bus_base import BusError, CanBus, CandumpLog
+from .can_frame import Frame
 
 #: Frames an endpoint holds before the oldest is replaced: about 2.5 s of the paper robot's
 #: feedback and heartbeats (20 nodes at 100 Hz and 10 Hz).
@@ -162,7 +162,7 @@ class InProcessBus(CanBus):
 
     # ------------------------------------------------------------ log, close
     def log_to(self, path: str, stats=None, thread_init=None) -> None:
-        """Mirror every frame sent and received to a candump-format log (:class:`~robot_bridge.bus.CandumpLog`:
+        """Mirror every frame sent and received to a candump-format log (:class:`~robot_bridge.bus_base.CandumpLog`:
         queued here, written on its own thread; a write error degrades the log, never the bus)."""
         self._candump.open(path, stats, thread_init)
 

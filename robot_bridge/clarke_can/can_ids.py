@@ -1,11 +1,12 @@
-"""CAN identifiers of the robot bridge's protocol: what a frame is addressed to, and the frame value.
+"""CAN identifiers of the robot bridge's protocol: what a frame is addressed to.
 
 Owns the arbitration ids (:func:`frame_id`, :func:`parse_id`, :class:`Kind`), the robot-id
 handling of the extended format, the E2E data id, the kernel acceptance filters
-(:func:`acceptance_filter`), the addressing limit of a robot (:func:`check_robot_fits`) and
-:class:`Frame`, one CAN data frame as plain data. Pure: no python-can, no bus. CRC, alive
-counters and the receiver's check are :mod:`robot_bridge.clarke_can.e2e`; fixed point, payload layouts,
-packing and decoding are :mod:`robot_bridge.clarke_can.frames`. The full contract is ``docs/can-protocol.md``.
+(:func:`acceptance_filter`) and the addressing limit of a robot (:func:`check_robot_fits`).
+:class:`Frame`, one CAN data frame as plain data, is :mod:`robot_bridge.can_frame`'s, re-exported
+here. Pure: no python-can, no bus. CRC, alive counters and the receiver's check are
+:mod:`robot_bridge.clarke_can.e2e`; fixed point, payload layouts, packing and decoding are
+:mod:`robot_bridge.clarke_can.frames`. The full contract is ``docs/can-protocol.md``.
 
 Frame identifiers (lower id = higher priority, so commands win arbitration over feedback)::
 
@@ -22,13 +23,12 @@ Every function raises :class:`common.errors.ValidationError` and nothing else on
 from __future__ import annotations
 
 import enum
-import numbers
-from dataclasses import dataclass
-
-import numpy as np
 
 from common.errors import ValidationError
 from common.robot import RobotConfig
+
+from ..can_frame import (CLASSIC_MAX_LENGTH, FD_LENGTHS, _EXTENDED_ID_MAX, _STANDARD_ID_MAX, Frame,  # noqa: F401
+                         _flag, _int)
 
 __all__ = [
     "Kind", "Frame", "frame_id", "parse_id", "data_id", "acceptance_filter", "check_robot_fits",
@@ -53,78 +53,7 @@ MAX_SEGMENTS = 16
 MAX_JOINTS = 16
 #: Largest robot id of the extended (29-bit) format.
 MAX_ROBOT_ID = 255
-#: Payload lengths a CAN FD frame can have (DLC 0..15).
-FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
-CLASSIC_MAX_LENGTH = 8
-_STANDARD_ID_MAX = 0x7FF
-_EXTENDED_ID_MAX = 0x1FFFFFFF
 
-
-def _int(name: str, value, low: int, high: int, where: str = "") -> int:
-    """``value`` as int after checking it is an integer (not a bool) in low..high."""
-    if type(value) is int:   # the common case, without the slower ABC check below
-        if low <= value <= high:
-            return value
-    elif isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise ValidationError(f"{where}{name} must be an integer in {low}..{high}, got {value!r:.80}")
-    if not low <= value <= high:
-        raise ValidationError(f"{where}{name} must be in {low}..{high}, got {value!r}")
-    return int(value)
-
-
-def _flag(name: str, value) -> bool:
-    if value is True or value is False:
-        return value
-    if not isinstance(value, np.bool_):
-        raise ValidationError(f"{name} must be a bool, got {value!r:.80}")
-    return bool(value)
-
-
-@dataclass(frozen=True)
-class Frame:
-    """One CAN data frame as plain data.
-
-    Parameters
-    ----------
-    arbitration_id : int
-        0..0x7FF for a standard id, 0..0x1FFFFFFF for an extended id.
-    data : bytes
-        The payload; any bytes-like value is stored as ``bytes``. At most 8 bytes for a
-        classic frame; for CAN FD one of :data:`FD_LENGTHS`.
-    is_extended_id : bool
-        29-bit identifier.
-    is_fd : bool
-        CAN FD frame (the bus sends it with bit-rate switching).
-
-    Raises
-    ------
-    ValidationError
-        Any field out of range or of the wrong type.
-    """
-
-    arbitration_id: int
-    data: bytes
-    is_extended_id: bool = False
-    is_fd: bool = False
-
-    def __post_init__(self):
-        extended = _flag("is_extended_id", self.is_extended_id)
-        fd = _flag("is_fd", self.is_fd)
-        limit = _EXTENDED_ID_MAX if extended else _STANDARD_ID_MAX
-        ident = _int("arbitration_id", self.arbitration_id, 0, limit)
-        data = self.data
-        if type(data) is not bytes:
-            if not isinstance(data, (bytes, bytearray, memoryview)):
-                raise ValidationError(f"data must be bytes, got {type(data).__name__}")
-            data = bytes(data)
-        if fd and len(data) not in FD_LENGTHS:
-            raise ValidationError(f"a CAN FD payload must have one of the lengths {FD_LENGTHS}, got {len(data)}")
-        if not fd and len(data) > CLASSIC_MAX_LENGTH:
-            raise ValidationError(f"a classic CAN payload has at most 8 bytes, got {len(data)}")
-        for name, value in (("arbitration_id", ident), ("data", data), ("is_extended_id", extended),
-                            ("is_fd", fd)):
-            if getattr(self, name) is not value:   # normalised (an int subclass, a bytearray, np.bool_)
-                object.__setattr__(self, name, value)
 
 # --- identifiers -------------------------------------------------------------------------------
 

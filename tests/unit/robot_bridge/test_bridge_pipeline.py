@@ -18,7 +18,7 @@ from common.robot import paper_demo
 from robot_bridge import clarke_can as cp
 from simulators.actuator_sim import SimulatedActuators
 from robot_bridge.bridge import Bridge
-from robot_bridge.bus import CanBus
+from robot_bridge.bus import open_bus
 from services.runtime import Inbound, Stats
 
 ROBOT = paper_demo()
@@ -64,7 +64,7 @@ def rig():
     channel = f"test{next(_channel)}"
     settings = replace(Settings(), can_channel=channel)
     svc = StandInService(settings)
-    bus, listener = CanBus("virtual", channel), CanBus("virtual", channel)
+    bus, listener = open_bus("virtual", channel), open_bus("virtual", channel)
     bridge = Bridge(svc, ROBOT, settings, [0, 1, 2, 3], bus)
     yield bridge, svc, listener
     bus.close()
@@ -205,7 +205,7 @@ def test_a_silenced_actuator_node_is_reported_within_one_and_a_half_heartbeat_pe
     """With the simulated bus running, silencing S1J3 puts it in the status within 1.5 heartbeat periods of its last heartbeat."""
     bridge, svc, listener = rig
     listener.close()
-    sim_bus = CanBus("virtual", svc.settings.can_channel)
+    sim_bus = open_bus("virtual", svc.settings.can_channel)
     sim = SimulatedActuators(ROBOT, svc.settings, sim_bus)
     stop = threading.Event()
     threads = [threading.Thread(target=sim.run, args=(stop,)), threading.Thread(target=bridge.rx_loop)]
@@ -243,8 +243,8 @@ def test_a_silenced_actuator_node_is_reported_within_one_and_a_half_heartbeat_pe
 def test_the_acceptance_filter_passes_only_the_kinds_asked_for():
     """A bus opened with the bridge's filter receives feedback and heartbeats, not commands or foreign ids."""
     channel = f"test{next(_channel)}"
-    rx = CanBus("virtual", channel, filters=cp.acceptance_filter((cp.Kind.FEEDBACK, cp.Kind.HEARTBEAT)))
-    tx = CanBus("virtual", channel)
+    rx = open_bus("virtual", channel, filters=cp.acceptance_filter((cp.Kind.FEEDBACK, cp.Kind.HEARTBEAT)))
+    tx = open_bus("virtual", channel)
     try:
         counters = cp.AliveCounters()
         sent = [cp.Frame(0x7F0, bytes(8)), *cp.pack_command(0, np.zeros(5), counters)[0],
@@ -263,7 +263,7 @@ def test_with_can_fd_a_command_is_one_fd_frame_the_simulated_bus_applies():
     channel = f"test{next(_channel)}"
     settings = replace(Settings(), can_channel=channel, can_fd=True)
     svc = StandInService(settings)
-    bus, sim_bus = CanBus("virtual", channel, fd=True), CanBus("virtual", channel, fd=True)
+    bus, sim_bus = open_bus("virtual", channel, fd=True), open_bus("virtual", channel, fd=True)
     try:
         bridge = Bridge(svc, ROBOT, settings, [0, 1, 2, 3], bus)
         sim = SimulatedActuators(ROBOT, settings, sim_bus)
@@ -288,7 +288,7 @@ def slow_rig():
     channel = f"test{next(_channel)}"
     settings = replace(Settings(), can_channel=channel, sample_time_s=0.2, command_timeout_s=0.1)
     svc = StandInService(settings)
-    bus, listener = CanBus("virtual", channel), CanBus("virtual", channel)
+    bus, listener = open_bus("virtual", channel), open_bus("virtual", channel)
     yield Bridge(svc, ROBOT, settings, [0, 1, 2, 3], bus), svc, listener
     bus.close()
     listener.close()

@@ -22,7 +22,7 @@ from common.errors import ValidationError
 from common.robot import paper_demo
 from robot_bridge import clarke_can as cp
 from simulators.actuator_sim import MAX_DELAY_S, MAX_DELAYED_FRAMES, SimulatedActuators
-from robot_bridge.bus import CanBus
+from robot_bridge.bus import open_bus
 
 ROBOT = paper_demo()
 NODES = [(s, j) for s in range(4) for j in range(5)]
@@ -34,7 +34,7 @@ _channel = itertools.count()
 def rig():
     """A simulated bus, a listener and a sender standing in for the bridge, on a fresh virtual channel."""
     channel = f"actuator-sim-test-{next(_channel)}"
-    buses = [CanBus("virtual", channel) for _ in range(3)]
+    buses = [open_bus("virtual", channel) for _ in range(3)]
     made = []
 
     def make(**settings):
