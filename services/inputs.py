@@ -13,7 +13,8 @@ service of its kind (:data:`PUBLISH_QOS`).
 
 The ``service`` these classes take is a :class:`services.runtime.Service` or anything with its
 ``session``, ``stats``, ``stop``, ``max_age_ns``, ``max_future_ns``, ``reject``,
-``make_realtime`` and ``log_exception_limited``.
+``make_realtime`` and ``log_exception_limited`` (:class:`ServiceParts`: this module does not
+import the runtime, which builds on it).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from typing import TYPE_CHECKING, Callable
+from typing import Callable, Protocol
 
 import zenoh
 
@@ -29,10 +30,24 @@ from common import admission, schema
 from common.admission import MAX_LOST_GAP
 from common.errors import SchemaError
 
-if TYPE_CHECKING:
-    from .runtime import Service
+__all__ = ["MAX_LOST_GAP", "PUBLISH_QOS", "Inbound", "Outbound", "SegmentInputs", "ServiceParts"]
 
-__all__ = ["MAX_LOST_GAP", "PUBLISH_QOS", "Inbound", "Outbound", "SegmentInputs"]
+
+class ServiceParts(Protocol):
+    """What the inputs and outputs use of their service (:class:`services.runtime.Service` has it all)."""
+
+    name: str
+    session: zenoh.Session
+    stats: object            # a services.stats.Stats
+    stop: threading.Event
+    max_age_ns: int          # oldest stamp an input accepts [ns]
+    max_future_ns: int       # furthest-ahead stamp an input accepts [ns]
+
+    def reject(self, key: str, exc: SchemaError) -> None: ...
+
+    def make_realtime(self) -> None: ...
+
+    def log_exception_limited(self, what: str) -> None: ...
 
 
 class Inbound:
@@ -45,7 +60,7 @@ class Inbound:
     queue, i.e. just before the service acts on it, not when Zenoh delivered it.
     """
 
-    def __init__(self, service: "Service", key: str, kind: str, segment: int | None, joints: int | None,
+    def __init__(self, service: ServiceParts, key: str, kind: str, segment: int | None, joints: int | None,
                  max_age_ns: int | None = None, check: Callable[[dict], None] | None = None):
         self.service, self.key, self.kind, self.segment, self.joints = service, key, kind, segment, joints
         self.check = check
@@ -151,7 +166,7 @@ class SegmentInputs:
     POLL_CAPACITY = 64
     EVENT_CAPACITY = 16
 
-    def __init__(self, service: "Service", kind: str, inbounds: dict[int, Inbound], poll: bool,
+    def __init__(self, service: ServiceParts, kind: str, inbounds: dict[int, Inbound], poll: bool,
                  on_message: Callable[[int, dict, int], None] | None = None, latest_only: bool = False,
                  capacity: int | None = None, min_interval_s: float = 0.0, on_zenoh_thread: bool = False):
         self.service, self.kind, self.inbounds = service, kind, inbounds
@@ -323,7 +338,7 @@ class Outbound:
     take a slot of the small per-priority queue and were dropped under CPU load here.
     """
 
-    def __init__(self, service: "Service", key: str, kind: str):
+    def __init__(self, service: ServiceParts, key: str, kind: str):
         self.service, self.key, self.kind = service, key, kind
         self.seq = 0
         self.last: bytes | None = None     # the last message published (its encoded payload)
