@@ -140,7 +140,7 @@ def cmd_bench(args) -> int:
 
 SERVICES = ("router", "planner", "trajectory", "controller", "encoder", "sim-plant", "recorder", "bridge",
             "actuator-sim", "drive-sim", "viewer")
-_SERVICE_MODULES = {"bridge": "robot_bridge.bridge", "actuator-sim": "simulators.actuator_service",
+_SERVICE_MODULES = {"bridge": "orchestration.embedded", "actuator-sim": "simulators.actuator_service",
                     "drive-sim": "simulators.drive_sim_service", "sim-plant": "simulators.sim_plant"}
 
 

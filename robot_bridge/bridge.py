@@ -1,20 +1,21 @@
-"""Robot bridge: ``command`` (Clarke coordinates) in, CAN frames out; feedback frames in, ``measured`` out.
+"""The bridge's core, whatever the bus protocol: ``command`` (Clarke coordinates) in, joint targets out; joint feedback in, ``measured`` out.
 
-Pipeline per segment, in three pure stages and one bus stage:
+Pipeline per segment, in three pure stages and one hardware stage:
 
 1. the command message, validated by the schema (a malformed one is rejected and counted,
-   and never produces a frame);
+   and never reaches the hardware);
 2. limits in Clarke space (:mod:`robot_bridge.limits`: workspace, then joint rate), decoded
    into joint targets with the segment's layout (eq. (6), any layout);
-3. command frames with CRC and alive counter (:mod:`robot_bridge.clarke_can.frames`, :mod:`robot_bridge.clarke_can.e2e`);
-4. the bus (:mod:`robot_bridge.bus`).
+3. the send gate (:meth:`Bridge._due_s`) and freshness at the time of sending;
+4. the hardware side, one per bus protocol (:mod:`robot_bridge.protocols`): it implements
+   :meth:`Bridge.write_targets` and :meth:`Bridge.on_frame`, and reports each joint's position
+   to :meth:`Bridge.on_joint_feedback`.
 
-Feedback frames are checked (CRC, counter, length: counted by outcome), and when every joint
-of a segment has reported anew, their values are encoded (eq. (5)) and published as
-``measured``. Safety rules:
+When every joint of a segment has reported anew, their values are encoded (eq. (5)) and
+published as ``measured``. Safety rules:
 
 - **Watchdog**: no command for ``command_timeout_s`` -> the segment *holds*: the last safe
-  target is re-sent every sample with fresh counters, and the stats say ``holding:<segments>``.
+  target is written again every sample, and the stats say ``holding:<segments>``.
   Commands resume rate-limited from that target.
 - **First command** of a segment is rate-limited from its measured position; without any
   feedback yet, commands are refused (``no_feedback``).
@@ -24,14 +25,12 @@ of a segment has reported anew, their values are encoded (eq. (5)) and published
 - **Bus errors** (interface down): reported as ``bus_down``; after recovery nothing queued is
   replayed, and the next command is rate-limited from the measured position.
 
-With ``can_interface = "virtual"`` the simulated actuator bus runs inside this process.
-
 The parts, kept apart as in ros2_control: the :class:`Bridge` is the controller-side
 orchestration (pending commands, the send gate, hold); per segment a
 :class:`~robot_bridge.transmission.Transmission` (Clarke <-> joints) and a
 :class:`~robot_bridge.limits.SegmentLimiter`; one :class:`~robot_bridge.node_monitor.NodeMonitor`
-(heartbeats, silent nodes, bus health); a :class:`FrameEncoder` (joint targets -> frames with
-alive counters); and the hardware interface, :mod:`robot_bridge.bus`.
+(heartbeats, silent nodes, bus health); the protocol's hardware side; and the bus,
+:mod:`robot_bridge.bus`. This module names no protocol and no simulator.
 """
 
 from __future__ import annotations
@@ -40,53 +39,24 @@ import collections
 import math
 import threading
 import time
-from dataclasses import replace
 
-import msgpack
 import numpy as np
 
 from common import keys
 from common.config import Settings
-from common.errors import SchemaError, ValidationError
+from common.errors import SchemaError
 from common.layout import float_encoder
 from common.robot import RobotConfig
 from services.runtime import Service
-from simulators.actuator_sim import SimulatedActuators
 
-from .bus import BusError, CanBus, open_bus
-from .clarke_can.can_ids import Frame, Kind, acceptance_filter, parse_id
-from .clarke_can.e2e import ACCEPTED, AliveCounters, E2EChecker
-from .clarke_can.frames import CommandPacker, accepted_feedback_position_m, decode
+from .bus_base import BusError, CanBus
+from .can_frame import Frame
 from .limits import SegmentLimiter
 from .node_monitor import STARTUP_GRACE_S, NodeMonitor  # noqa: F401  (STARTUP_GRACE_S: re-exported)
 from .transmission import Transmission
 
-
-#: Feedback period of the simulated bus embedded in the bridge (virtual interface), in samples,
-#: unless sim_feedback_period_s is set; actuator-sim as its own process reports every sample.
-EMBEDDED_FEEDBACK_SAMPLES = 2
-_FEEDBACK = int(Kind.FEEDBACK)
 #: The send gate (Bridge._due_s): emission interval and tolerance, in sample times.
 SEND_INTERVAL, SEND_TOLERANCE = 0.7, 0.5
-
-class FrameEncoder:
-    """Joint targets of a segment -> command frames (CRC, alive counters; saturation counted)."""
-
-    def __init__(self, stats, fd: bool, robot_id: int):
-        self.stats, self.fd, self.robot_id = stats, fd, robot_id
-        self.counters = AliveCounters()
-        self._packers: dict[tuple[int, int], CommandPacker] = {}
-
-    def frames(self, s: int, joint_targets):
-        """The frame set for segment ``s`` (the frames of ``pack_command``, by a :class:`CommandPacker`)."""
-        packer = self._packers.get((s, len(joint_targets)))
-        if packer is None:
-            packer = self._packers[(s, len(joint_targets))] = CommandPacker(s, len(joint_targets), self.fd,
-                                                                            self.robot_id)
-        frames, saturated = packer.pack(joint_targets, self.counters)
-        if saturated:
-            self.stats.count("events", "saturated")
-        return frames
 
 
 class _FeedbackSet:
@@ -136,7 +106,8 @@ class _Segment:
 
 
 class Bridge:
-    """Commands to frame sets (limits, gate, freshness), feedback to measurements; wires the parts."""
+    """Commands to joint targets (limits, gate, freshness), joint feedback to measurements; wires the
+    parts. A protocol's subclass is the hardware side (:meth:`write_targets`, :meth:`on_frame`)."""
 
     #: The node monitor does not count the bridge's own pauses as silence (node_monitor.py).
     COMPENSATE_STALLS = True
@@ -146,8 +117,6 @@ class Bridge:
         self.robot_id = settings.robot_id
         self.lock = threading.Lock()
         self.send_lock = threading.Lock()
-        self.checker = E2EChecker()
-        self.encoder = FrameEncoder(svc.stats, settings.can_fd, self.robot_id)
         self.sample_time_s = settings.sample_time_for(robot)
         self.transmission = {s: Transmission.for_segment(robot.segments[s]) for s in segments}
         self.limiter = {s: SegmentLimiter(robot.segments[s], robot, settings.rate_limit_factor, self.transmission[s])
@@ -158,7 +127,6 @@ class Bridge:
                                    settings.heartbeat_period_s, svc.stats, svc.log,
                                    tick_period_s=self.sample_time_s if self.COMPENSATE_STALLS else None)
         self.out = {s: svc.publisher(keys.segment_key(robot.name, s, "measured"), "measured") for s in segments}
-        self.frames_sent = 0
         self.tat_s = {s: -float("inf") for s in segments}   # see _due_s
         self.command_max_age_ns = int(settings.command_timeout_s * 1e9)
         self.wake = threading.Event()
@@ -179,24 +147,10 @@ class Bridge:
         return self.monitor.bus_down
 
     # ------------------------------------------------------------ commands -> frames
-    def _send_frames(self, frames) -> bool:
-        try:
-            with self.send_lock:
-                for frame in frames:
-                    self.bus.send(frame)
-                    self.frames_sent += 1
-        except BusError as exc:
-            self.monitor.bus_failed(exc)
-            for seg in self.seg.values():
-                seg.recover_from_measured = True
-            return False
-        self.monitor.bus_ok()
-        return True
-
     def write_targets(self, s: int, joint_targets: np.ndarray) -> bool:
-        """The hardware side: segment ``s``'s limited joint targets [m] to the bus (here: its
-        frame set, now); True when they went out. The CANopen bridge stores them for the next SYNC."""
-        return self._send_frames(self.encoder.frames(s, joint_targets))
+        """The hardware side: segment ``s``'s limited joint targets [m] to the drives or nodes; True
+        when they were taken (sent now, or stored for the next cycle). Each protocol has its own."""
+        raise NotImplementedError
 
     def on_command(self, s: int, msg: dict, now_ns: int) -> None:
         """A validated command: it becomes the segment's pending target, sent now if a frame set is due."""
@@ -355,40 +309,17 @@ class Bridge:
             status += self.monitor.status()
             silent_nodes = self.monitor.silent_names()
         self.svc.stats.status = " ".join(status) or "ok"
-        self.svc.stats.detail.update(frames_sent=self.frames_sent, e2e=dict(self.checker.counts),
-                                     holding=holding, silent_nodes=silent_nodes)
+        self.svc.stats.detail.update(**self.hardware_detail(), holding=holding, silent_nodes=silent_nodes)
 
     # ------------------------------------------------------------ frames -> measured
     def on_frame(self, frame: Frame, rx_s: float) -> None:
-        """Handle one received frame: feedback, heartbeat or foreign."""
-        try:
-            kind, s, index, robot_id = parse_id(frame.arbitration_id, frame.is_extended_id)
-        except Exception:
-            self.svc.stats.count("events", "foreign_frame")
-            return
-        if kind == Kind.COMMAND or s not in self.limiter or robot_id != self.robot_id:
-            self.svc.stats.count("events", "foreign_frame")
-            return
-        now = time.monotonic()
-        status = self.checker.check(frame, now)
-        if status not in ACCEPTED:
-            self.svc.stats.count("rejected", f"e2e_{status}")
-            return
-        if kind == _FEEDBACK:   # every field of an accepted feedback frame is valid: read, not decoded
-            if index >= len(self.seg[s].feedback.joints):
-                self.svc.stats.count("events", "foreign_frame")
-                return
-            self.on_joint_feedback(s, index, accepted_feedback_position_m(frame), rx_s)
-            return
-        try:
-            decode(frame)
-        except ValidationError as exc:   # valid CRC and counter, but a field out of range
-            self.svc.stats.count("rejected", "frame_field")
-            self.svc.log.debug("bridge: %s", exc)
-            return
-        if kind == Kind.HEARTBEAT:
-            with self.lock:
-                self.monitor.heard((s, index), now)
+        """The hardware side: one received frame (its bus time ``rx_s`` [s]); each protocol has its own,
+        which calls :meth:`on_joint_feedback` with a joint's position."""
+        raise NotImplementedError
+
+    def hardware_detail(self) -> dict:
+        """The protocol's entries of the stats' ``detail``, renewed every sample (none here)."""
+        return {}
 
     def on_joint_feedback(self, s: int, index: int, position_m: float, rx_s: float) -> None:
         """One joint's position [m] received at bus time ``rx_s``; ``measured`` when the set is complete."""
@@ -427,83 +358,3 @@ class Bridge:
                 except Exception:  # never let one frame end the receive thread
                     self.svc.log.exception("bridge: frame handling failed")
                     self.svc.stats.count("rejected", "internal")
-
-
-def main(robot: RobotConfig, settings: Settings) -> int:
-    """Run the robot bridge for the segments of ``settings`` until stopped (CANopen drives when
-    ``bus_protocol = "canopen"``: :mod:`robot_bridge.canopen402.bridge`)."""
-    if settings.bus_protocol == "canopen":
-        from .canopen402.bridge import main as canopen_main
-        return canopen_main(robot, settings)
-    segments = settings.segment_indices(len(robot.segments))
-    with Service("bridge", robot, settings, segments) as svc:
-        robot_id = settings.robot_id
-        bus = open_bus(settings.can_interface, settings.can_channel, fd=settings.can_fd,
-                       filters=acceptance_filter((Kind.FEEDBACK, Kind.HEARTBEAT), robot_id))
-        threads = []
-        sim_bus = None
-        try:
-            if settings.bus_log:
-                bus.log_to(settings.bus_log, svc.stats, svc.make_realtime)
-            if settings.can_interface == "virtual":
-                sim_bus = open_bus("virtual", settings.can_channel, fd=settings.can_fd,
-                                   filters=acceptance_filter((Kind.COMMAND,), robot_id))
-                # Embedded, the simulated nodes share this process's interpreter with the bridge:
-                # at feedback every sample its receive fell seconds behind on 2 cores (measured),
-                # so by default they report every EMBEDDED_FEEDBACK_SAMPLES samples.
-                ts = settings.sample_time_for(robot)
-                sim_settings = replace(settings, sim_feedback_period_s=settings.sim_feedback_period_s
-                                       or EMBEDDED_FEEDBACK_SAMPLES * ts)
-                sim = SimulatedActuators(robot, sim_settings, sim_bus)
-                serve_faults(svc, robot, sim)
-                threads.append(threading.Thread(
-                    target=sim.run, args=(svc.stop,), name="actuator-sim", daemon=True,
-                    kwargs={"on_heartbeat": lambda snap: svc.stats.detail.update(actuator_sim_cpu_s=snap["cpu_s"])}))
-            bridge = Bridge(svc, robot, settings, segments, bus)
-            svc.subscribe_segments("command", segments, on_message=bridge.on_command)
-            threads.append(threading.Thread(target=bridge.rx_loop, name="bridge-rx", daemon=True))
-            for th in threads:
-                th.start()
-            svc.declare_alive()
-            svc.log.info("bridge: %s bus %s, segments %s%s", settings.can_interface, settings.can_channel, segments,
-                         ", simulated actuators in-process" if sim_bus else "")
-            svc.make_realtime()
-            bridge.run(svc.stop)
-        finally:
-            svc.stop.set()
-            for th in threads:
-                th.join(timeout=1.0)
-            bus.close()
-            if sim_bus is not None:
-                sim_bus.close()
-    return 0
-
-
-FAULT_FIELDS = ("silence", "unsilence", "drop_prob", "corrupt_prob", "delay_s")
-
-
-def serve_fault_requests(svc: Service, key: str, fields: tuple[str, ...], apply) -> None:
-    """A fault queryable on ``key``: a msgpack map of ``fields`` in, ``{"ok": True, **apply(**request)}``
-    out, or ``{"ok": False, "error": ...}`` for a bad request (counted, nothing changed by it)."""
-    def on_query(query):
-        """Apply one fault request and answer with the faults in force."""
-        try:
-            req = msgpack.unpackb(query.payload.to_bytes(), raw=False) if query.payload is not None else {}
-            if not isinstance(req, dict):
-                raise ValueError("request must be a map")
-            unknown = sorted(map(str, set(req) - set(fields)))
-            if unknown:
-                raise ValueError(f"unknown field(s) {unknown}; known: {list(fields)}")
-            reply = {"ok": True, **apply(**req)}
-            svc.stats.count("events", "fault_request")
-        except Exception as exc:  # a bad request gets an answer, never an exception in Zenoh's thread
-            svc.stats.count("rejected", "fault_request")
-            reply = {"ok": False, "error": str(exc)}
-        query.reply(key, msgpack.packb(reply, use_bin_type=True))
-    svc.queryable(key, on_query)
-
-
-def serve_faults(svc: Service, robot: RobotConfig, sim: SimulatedActuators) -> None:
-    """Queryable ``clarke/<robot>/actuator-sim/faults``: msgpack ``{"silence": [[s, j]], "unsilence": ...,
-    "drop_prob": p, "corrupt_prob": p, "delay_s": d}``; answers with the faults now in force."""
-    serve_fault_requests(svc, keys.actuator_faults_key(robot.name), FAULT_FIELDS, sim.set_faults)

@@ -134,8 +134,9 @@ class CandumpLog:
         """Queue one frame (sent: ``is_rx`` False) at bus time ``stamp_s`` [s] for the log."""
         self._put((stamp_s, frame.arbitration_id, frame.data, frame.is_extended_id, frame.is_fd, is_rx))
 
-    def write(self, msg: can.Message) -> None:
-        """Queue one python-can frame (``msg.is_rx`` tells the direction)."""
+    def write(self, msg) -> None:
+        """Queue one python-can frame, a ``can.Message`` (``msg.is_rx`` tells the direction; this
+        module does not import python-can)."""
         self._put((msg.timestamp, msg.arbitration_id, bytes(msg.data), msg.is_extended_id, msg.is_fd, msg.is_rx))
 
     def _put(self, item: tuple) -> None:

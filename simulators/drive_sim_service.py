@@ -1,7 +1,8 @@
-"""``clarke run drive-sim``: the simulated CiA 402 drives as their own process (on SocketCAN).
+"""``clarke run drive-sim``: the simulated CiA 402 drives as their own process (on SocketCAN), or in the bridge's.
 
 With ``can_interface = "virtual"`` the bus is in-process only, so a separate drive-sim process
-would see no master: run the bridge alone then (it embeds the simulated drives).
+would see no master: run the bridge alone then (``clarke run bridge`` puts the simulated drives
+in its process: :func:`embedded`, wired by :mod:`orchestration.embedded`).
 
 The bus is a plain python-can bus (:func:`robot_bridge.bus.open_python_can_bus`), not the
 project's :class:`~robot_bridge.bus.CanBus`: canopen needs the raw bus to run its notifier on.
@@ -14,21 +15,38 @@ the same request) is in force from the start. The stats' ``detail["drive_sim"]``
 
 from __future__ import annotations
 
+import threading
 
 from common import keys
 from common.config import Settings
 from common.errors import ConfigError
 from common.robot import RobotConfig
-from robot_bridge.bridge import serve_fault_requests
 from robot_bridge.bus import open_python_can_bus
+from robot_bridge.protocols import Embedded
 from services.runtime import Service
 
 from .drive_sim import FAULT_FIELDS, SimulatedDrives
+from .faults import serve_fault_requests
 
 
 def serve_faults(svc: Service, robot: RobotConfig, sim: SimulatedDrives) -> None:
     """Queryable ``clarke/<robot>/drive-sim/faults``: a msgpack fault request in, the faults in force out."""
     serve_fault_requests(svc, keys.drive_faults_key(robot.name), FAULT_FIELDS, sim.set_faults)
+
+
+def embedded(svc: Service) -> Embedded:
+    """The simulated drives of the bridge's segments in its process, on its virtual channel (their
+    fault queryable served by the bridge's service)."""
+    robot, settings = svc.robot, svc.settings
+    sim_bus = open_python_can_bus("virtual", settings.can_channel)
+    sim = SimulatedDrives(robot, settings, sim_bus, svc.segments)
+    serve_faults(svc, robot, sim)
+
+    def close() -> None:
+        sim.close()
+        sim_bus.shutdown()
+    return Embedded("simulated drives", [threading.Thread(target=sim.run, args=(svc.stop,), name="drive-sim",
+                                                          daemon=True)], close)
 
 
 def main(robot: RobotConfig, settings: Settings) -> int:

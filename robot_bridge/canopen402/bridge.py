@@ -34,8 +34,9 @@ from common.robot import RobotConfig
 from services.runtime import Service
 
 from ..bridge import Bridge
-from ..bus import CanBus, open_bus, open_python_can_bus
-from ..clarke_can.can_ids import Frame
+from ..bus import CanBus, open_bus
+from ..can_frame import Frame
+from ..protocols import Embed
 from .master import CanopenMaster, StartupError
 
 
@@ -163,24 +164,21 @@ def serve_reset(svc: Service, robot: RobotConfig, bridge: CanopenBridge) -> None
     svc.queryable(keys.reset_faults_key(robot.name), on_query)
 
 
-def main(robot: RobotConfig, settings: Settings) -> int:
-    """Run the CANopen bridge for the segments of ``settings`` until stopped."""
+def main(robot: RobotConfig, settings: Settings, embed: Embed | None = None) -> int:
+    """Run the CANopen bridge for the segments of ``settings`` until stopped; ``embed``
+    (:mod:`robot_bridge.protocols`) puts the simulated drives in this process."""
     segments = settings.segment_indices(len(robot.segments))
     if settings.log_level.upper() != "DEBUG":   # canopen logs every SDO and PDO mapping step at INFO
         logging.getLogger("canopen").setLevel(logging.WARNING)
     with Service("bridge", robot, settings, segments) as svc:
         bus = open_bus(settings.can_interface, settings.can_channel)
-        threads, sim, sim_bus = [], None, None
+        threads, embedded = [], None
         try:
             if settings.bus_log:
                 bus.log_to(settings.bus_log, svc.stats, svc.make_realtime)
-            if settings.can_interface == "virtual":
-                from simulators.drive_sim import SimulatedDrives
-                from simulators.drive_sim_service import serve_faults as serve_drive_faults
-                sim_bus = open_python_can_bus("virtual", settings.can_channel)
-                sim = SimulatedDrives(robot, settings, sim_bus, segments)
-                serve_drive_faults(svc, robot, sim)
-                threads.append(threading.Thread(target=sim.run, args=(svc.stop,), name="drive-sim", daemon=True))
+            embedded = embed(svc) if embed is not None else None
+            if embedded is not None:
+                threads += embedded.threads
             bridge = CanopenBridge(svc, robot, settings, segments, bus)
             threads.append(threading.Thread(target=bridge.rx_loop, name="bridge-rx", daemon=True))
             for th in threads:
@@ -197,16 +195,14 @@ def main(robot: RobotConfig, settings: Settings) -> int:
             svc.declare_alive()
             svc.log.info("bridge: CANopen on %s bus %s, %d drives in operation enabled after %.2f s%s",
                          settings.can_interface, settings.can_channel, len(bridge.drives), took,
-                         ", simulated drives in-process" if sim else "")
+                         f", {embedded.what} in-process" if embedded else "")
             svc.make_realtime()
             bridge.run(svc.stop)
         finally:
             svc.stop.set()
             for th in threads:
                 th.join(timeout=1.0)
-            if sim is not None:
-                sim.close()
             bus.close()
-            if sim_bus is not None:
-                sim_bus.shutdown()
+            if embedded is not None:
+                embedded.close()
     return 0

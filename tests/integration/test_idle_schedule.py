@@ -23,7 +23,7 @@ import pytest
 from common import keys
 from common.config import Settings
 from robot_bridge import clarke_can as cp
-from robot_bridge.bridge import EMBEDDED_FEEDBACK_SAMPLES
+from simulators.actuator_service import EMBEDDED_FEEDBACK_SAMPLES
 
 from zenoh_harness import wait_for
 

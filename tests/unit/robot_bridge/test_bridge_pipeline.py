@@ -17,7 +17,7 @@ from common.config import Settings
 from common.robot import paper_demo
 from robot_bridge import clarke_can as cp
 from simulators.actuator_sim import SimulatedActuators
-from robot_bridge.bridge import Bridge
+from robot_bridge.clarke_can.bridge import ClarkeBridge
 from robot_bridge.bus import open_bus
 from services.runtime import Inbound, Stats
 
@@ -65,7 +65,7 @@ def rig():
     settings = replace(Settings(), can_channel=channel)
     svc = StandInService(settings)
     bus, listener = open_bus("virtual", channel), open_bus("virtual", channel)
-    bridge = Bridge(svc, ROBOT, settings, [0, 1, 2, 3], bus)
+    bridge = ClarkeBridge(svc, ROBOT, settings, [0, 1, 2, 3], bus)
     yield bridge, svc, listener
     bus.close()
     listener.close()
@@ -265,7 +265,7 @@ def test_with_can_fd_a_command_is_one_fd_frame_the_simulated_bus_applies():
     svc = StandInService(settings)
     bus, sim_bus = open_bus("virtual", channel, fd=True), open_bus("virtual", channel, fd=True)
     try:
-        bridge = Bridge(svc, ROBOT, settings, [0, 1, 2, 3], bus)
+        bridge = ClarkeBridge(svc, ROBOT, settings, [0, 1, 2, 3], bus)
         sim = SimulatedActuators(ROBOT, settings, sim_bus)
         layout = ROBOT.segments[2].layout
         feed_joints(bridge, None, 2, np.zeros(5), cp.AliveCounters())
@@ -289,7 +289,7 @@ def slow_rig():
     settings = replace(Settings(), can_channel=channel, sample_time_s=0.2, command_timeout_s=0.1)
     svc = StandInService(settings)
     bus, listener = open_bus("virtual", channel), open_bus("virtual", channel)
-    yield Bridge(svc, ROBOT, settings, [0, 1, 2, 3], bus), svc, listener
+    yield ClarkeBridge(svc, ROBOT, settings, [0, 1, 2, 3], bus), svc, listener
     bus.close()
     listener.close()
 
