@@ -1,4 +1,4 @@
-"""The simulated CiA 402 drives (simulators/drive_sim.py) against a canopen master on python-can's
+"""The simulated CiA 402 drives (simulators/drive_sim/) against a canopen master on python-can's
 virtual bus: NMT boot-up and heartbeats, SDO configuration of the PDOs, the power state
 machine, SYNC / TPDO, the PT1 response, and every fault's reaction.
 
