@@ -335,11 +335,12 @@ def test_a_good_configuration_still_runs(listeners, tmp_path):
 def test_a_multi_line_error_is_printed_as_one_line(monkeypatch, capsys):
     """main() joins the lines of a ClarkeError (e.g. a process's log tail) into one stderr line and returns 2."""
     from cli import main as cli_main
+    from cli import tools
     from common.errors import ClarkeError
 
     def fail(args):
         raise ClarkeError("bridge exited with 1:\n  first log line\n\n  last log line\n")
-    monkeypatch.setattr(cli_main, "cmd_dbc", fail)
+    monkeypatch.setattr(tools, "cmd_dbc", fail)
     assert cli_main.main(["dbc"]) == 2
     err = capsys.readouterr().err
     assert err == "clarke dbc: error: bridge exited with 1: | first log line | last log line\n"

@@ -1,0 +1,79 @@
+"""`clarke simulate` and `clarke demo`: the paper's motion without a network, and on the networked system."""
+
+from __future__ import annotations
+
+from cli.console import out as _out
+from cli.options import _deprecated_alias
+
+
+def cmd_simulate(args) -> int:
+    """``clarke simulate``: the paper's demonstration offline, recordings, figures and summary."""
+    from orchestration.simulate import run_simulation
+
+    summary = run_simulation(args.out, seed=args.seed, segment_count=args.segment_count, mode=args.mode,
+                             robot_file=args.robot_file, settle_s=args.settle, progress=_out)
+    o = summary["overall"]
+    if not o["all_within_limits"]:
+        _out("FAILED: a segment exceeded v_max or a_max (see summary.json)")
+        return 1
+    return 0
+
+
+def cmd_demo(args) -> int:
+    """``clarke demo``: the paper's motion on the networked system (1 or 3 hosts, security off or on)."""
+    from orchestration.demo import run_demo
+
+    summary = run_demo(args.out, seed=args.seed, robot_file=args.robot_file, settle_s=args.settle,
+                       can_interface=args.can_interface, can_channel=args.can_channel, progress=_out,
+                       hosts=args.hosts, security=args.security, bus_protocol=args.bus_protocol,
+                       viewer=args.viewer, viewer_port=args.viewer_port, viewer_wait_s=args.viewer_wait)
+    if not summary["overall"]["all_within_limits"]:
+        _out("FAILED: a segment exceeded v_max or a_max (see summary.json)")
+        return 1
+    return 0
+
+
+def add_commands(sub) -> None:
+    """simulate, demo."""
+    s = sub.add_parser("simulate", help="the paper's demonstration (the robot file's segments), offline, with figures")
+    s.add_argument("--out", required=True, help="output folder (created)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the planner and the sensor noise (default 0)")
+    s.add_argument("--segment-count", dest="segment_count", type=int, default=None, metavar="N",
+                   help="simulate N segments: the robot file's first N, the last one repeated beyond them "
+                        "(default: the robot file's segments)")
+    _deprecated_alias(s, "--segments", "segment_count", "--segment-count", metavar="N", type=int,
+                      later="--segments will select segments, as in run and status")
+    s.add_argument("--mode", choices=("paper", "exact"), default=None,
+                   help="trajectory duration: paper eqs. (19)-(21) or exact joint extent (default: robot file)")
+    s.add_argument("--robot-file", dest="robot_file", default=None, metavar="FILE",
+                   help="robot file (TOML); default the paper's demo robot")
+    _deprecated_alias(s, "--robot", "robot_file", "--robot-file", metavar="FILE",
+                      later="--robot will name the robot, as in run, status and goto")
+    s.add_argument("--settle", type=float, default=2.0, help="seconds simulated after the motion ends")
+    s.set_defaults(func=cmd_simulate)
+
+    s = sub.add_parser("demo", help="the paper's motion on the networked system: every service its own process")
+    s.add_argument("--out", required=True, help="output folder (created)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the sampled start, goals and noise (default 0)")
+    s.add_argument("--robot-file", dest="robot_file", default=None, metavar="FILE",
+                   help="robot file (TOML); default the paper's demo robot")
+    _deprecated_alias(s, "--robot", "robot_file", "--robot-file", metavar="FILE",
+                      later="--robot will name the robot, as in run, status and goto")
+    s.add_argument("--settle", type=float, default=2.0, help="seconds recorded after the motion ends")
+    s.add_argument("--can-interface", choices=("virtual", "socketcan"), default="virtual",
+                   help="virtual: simulated bus inside the bridge; socketcan: actuator-sim process on --can-channel")
+    s.add_argument("--can-channel", default="vcan0")
+    s.add_argument("--bus-protocol", dest="bus_protocol", choices=("clarke", "canopen"), default=None,
+                   help="clarke: the project's frames; canopen: CiA 402 drives (simulated; docs/canopen.md); "
+                        "default CLARKE_BUS_PROTOCOL, else the robot file's [services] bus_protocol, else clarke")
+    s.add_argument("--hosts", type=int, choices=(1, 3), default=1,
+                   help="1: every process on loopback; 3: robot, ops and view hosts as network namespaces (root)")
+    s.add_argument("--security", choices=("off", "on"), default="off",
+                   help="on: users, access control and mutual TLS between routers (docs/security.md)")
+    s.add_argument("--viewer", action="store_true",
+                   help="also run the Foxglove viewer on this run and print its URL before the motion (docs/foxglove.md)")
+    s.add_argument("--viewer-port", dest="viewer_port", type=int, default=None, metavar="PORT",
+                   help="the viewer's WebSocket port (default: 8765, or any free port if that is taken; 0: any)")
+    s.add_argument("--viewer-wait", dest="viewer_wait", type=float, default=0.0, metavar="S",
+                   help="wait up to S seconds for a Foxglove client before the motion (default 0: no wait)")
+    s.set_defaults(func=cmd_demo)

@@ -1,0 +1,97 @@
+"""`clarke dbc`, `busload`, `certs`: the CAN database and bus load of a robot, the certificates and credentials of the security profile."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from cli.console import out as _out
+
+
+def cmd_dbc(args) -> int:
+    """``clarke dbc``: the CAN database of a robot file's frames."""
+    from common.robot import load_robot
+    from robot_bridge.clarke_can.frames import check_robot_fits_protocol
+    from robot_bridge.tools.dbc import dbc_for_robot
+
+    robot = load_robot(args.robot_file)
+    check_robot_fits_protocol(robot)
+    text = dbc_for_robot(robot, fd=args.fd, robot_id=args.robot_id)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(text)
+        _out(f"wrote {args.out}: {len(robot.segments)} segments, "
+             f"{sum(s.n for s in robot.segments)} joint nodes{', CAN FD' if args.fd else ''}")
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+def cmd_busload(args) -> int:
+    """``clarke busload``: worst-case CAN bus load (docs/can-protocol.md; --canopen: docs/canopen.md)."""
+    from robot_bridge.tools import busload
+
+    argv = ["--canopen"] if args.canopen else []
+    if args.drives is not None:
+        argv += ["--drives", str(args.drives)]
+    for rate in args.rate_hz or ():
+        argv += ["--rate-hz", repr(rate)]
+    if args.canopen:
+        argv += ["--bitrate", repr(args.bitrate), "--heartbeat-period-s", repr(args.heartbeat_period_s)]
+    return busload.main(argv)
+
+
+def cmd_certs(args) -> int:
+    """``clarke certs``: a CA, host certificates and per-role credentials (or print the access control)."""
+    from common.security import ROLES, acl
+
+    if args.print_acl:
+        _out(json.dumps(acl(args.print_acl, args.router or ["robot", "ops"]), indent=2))
+        return 0
+    from certificates.certs import make_certs, make_credentials
+
+    hosts: dict[str, list[str]] = {}
+    for spec in args.host or ["robot", "ops"]:
+        name, _, names = spec.partition("=")
+        hosts[name.strip()] = [n.strip() for n in names.split(",") if n.strip()]
+    clients = [c.strip() for c in (args.client if args.client is not None else ["view"])]
+    make_certs(args.out, hosts, days=args.days, overwrite=args.overwrite, clients=clients)
+    users = make_credentials(args.out, list(ROLES), overwrite=args.overwrite)
+    _out(f"wrote to {args.out}: CA (ca.pem, ca.key: keep ca.key off the robots), router certificates "
+         f"<router>.pem and <router>.link.pem for {', '.join(hosts)} (router processes only), client certificates "
+         f"clients/<name>.pem for {', '.join(clients) or 'none'}, credentials users/<role>.cred for "
+         f"{', '.join(ROLES)}, and the routers' users/dictionary.txt ({len(users) - 1} users)")
+    return 0
+
+
+def add_commands(sub) -> None:
+    """dbc, busload, certs."""
+    s = sub.add_parser("dbc", help="the CAN database (DBC) of a robot's frames, for cantools and bus tools")
+    s.add_argument("--robot-file", dest="robot_file", default=None, help="robot file (default the paper's robot)")
+    s.add_argument("--fd", action="store_true", help="CAN FD command frames (one per segment)")
+    s.add_argument("--robot-id", type=int, default=None, help="29-bit ids carrying this robot id (0..255)")
+    s.add_argument("--out", default=None, help="file to write (default stdout)")
+    s.set_defaults(func=cmd_dbc)
+
+    s = sub.add_parser("busload", help="worst-case CAN bus load: the project's protocol, or CANopen CiA 402 (--canopen)")
+    s.add_argument("--canopen", action="store_true", help="SYNC + RPDO1 + TPDO1 per drive and cycle, plus heartbeats")
+    s.add_argument("--drives", type=int, default=None, help="with --canopen: drives on one bus (1..127)")
+    s.add_argument("--rate-hz", dest="rate_hz", type=float, action="append", default=None,
+                   help="with --drives: cycle rate [Hz], repeatable (default 100 and 1000)")
+    s.add_argument("--bitrate", type=float, default=1_000_000, help="with --canopen: bit rate [bit/s]")
+    s.add_argument("--heartbeat-period-s", dest="heartbeat_period_s", type=float, default=0.1,
+                   help="with --canopen: each drive's heartbeat period [s] (0: off)")
+    s.set_defaults(func=cmd_busload)
+
+    s = sub.add_parser("certs", help="a CA, host certificates and per-role credentials for the security profile")
+    s.add_argument("--out", help="folder to write (created, mode 0700)")
+    s.add_argument("--host", action="append", metavar="NAME[=ADDR,...]",
+                   help="a router's host to certify, with its addresses or DNS names (repeatable; default robot, ops)")
+    s.add_argument("--client", action="append", metavar="NAME",
+                   help="a client certificate, for a process reaching a router over TLS from another host "
+                        "(repeatable; default view)")
+    s.add_argument("--days", type=int, default=825, help="validity of the certificates (default 825)")
+    s.add_argument("--overwrite", action="store_true", help="replace existing files (a new CA: every host needs new ones)")
+    s.add_argument("--print-acl", metavar="ROBOT", help="print the routers' access control for ROBOT as JSON, write nothing")
+    s.add_argument("--router", action="append", help="with --print-acl: a router's certificate name (repeatable)")
+    s.set_defaults(func=cmd_certs)
