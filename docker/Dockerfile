@@ -71,7 +71,8 @@ RUN set -eu \
  && rm -f "$sp"/zstandard/_cffi.*.so "$sp"/zstandard/backend_cffi.py \
  && /opt/clarke/bin/python -c "import numpy, zenoh, zstandard, lz4.frame, msgpack, can, cantools, canopen, \
         mcap.writer, mcap.reader, cryptography.x509, common.kinematics, services.runtime, robot_bridge.bridge, \
-        simulators.drive_sim_service, recordings.recording, certificates.certs" \
+        robot_bridge.clarke_can.bridge, robot_bridge.canopen402.bridge, simulators.drive_sim_service, \
+        orchestration.embedded, recordings.recording, certificates.certs" \
  && /opt/clarke/bin/clarke --help >/dev/null
 
 # ---- root: the base without what nothing at run time reads, plus the venv and the user ----
