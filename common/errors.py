@@ -7,6 +7,7 @@
      |    +-- LayoutError             a joint layout cannot represent two Clarke coordinates
      +-- SchemaError (ValueError)     a wire message is malformed; ``reason`` is a short tag
      +-- ConfigError (ValueError)     a configuration file or setting is wrong
+     +-- ComponentError               a component's step failed; ``kind`` says how (common.components)
      +-- BusError                     the CAN bus refused a frame or failed (robot_bridge.bus)
 
 Messages name the offending parameter and value, and the segment where one is known,
@@ -48,3 +49,21 @@ class SchemaError(ClarkeError, ValueError):
 
 class ConfigError(ClarkeError, ValueError):
     """A configuration file or value is invalid."""
+
+
+class ComponentError(ClarkeError):
+    """A component's step failed (:func:`common.components.step_command`).
+
+    Parameters
+    ----------
+    kind : str
+        Short tag, the key of the host's counters: ``"raised"``, ``"shape"``, ``"non_finite"``,
+        ``"too_slow"``.
+    detail : str
+        Human-readable explanation naming the segment and the component.
+    """
+
+    def __init__(self, kind: str, detail: str):
+        super().__init__(detail)
+        self.kind = kind
+        self.detail = detail

@@ -56,6 +56,7 @@ class SegmentDesign:
     psi_rad: tuple[float, ...]
     layout: JointLayout = field(repr=False)
     drives: SegmentDrives | None = None     # [segments.drives] (CANopen, common/drives.py)
+    controller: dict | None = None          # controller = { component = "pd", ... } (common/components.py)
 
     @property
     def reference_distance_m(self) -> float:
@@ -68,6 +69,8 @@ class SegmentDesign:
                "distance_m": list(self.distance_m), "psi_rad": list(self.psi_rad)}
         if self.drives is not None:
             out["drives"] = self.drives.to_dict()
+        if self.controller is not None:
+            out["controller"] = _copy_table(self.controller)
         return out
 
 
@@ -79,6 +82,8 @@ class RobotConfig:
     segments: tuple[SegmentDesign, ...]
     framework: FrameworkParams = FrameworkParams()
     plant: PlantParams = PlantParams()
+    #: ``[framework.controller]``: ``component`` and its parameters (common/components.py); None: the default.
+    controller: dict | None = field(default=None, hash=False)
 
     def with_segment_count(self, count: int) -> "RobotConfig":
         """The first ``count`` segments; when more are asked than defined, the last one repeats."""
@@ -101,12 +106,38 @@ class RobotConfig:
 
         Used for the ``description`` queryable and for the metadata of recordings.
         """
-        return {"robot": {"name": self.name}, "framework": asdict(self.framework),
+        framework = asdict(self.framework)
+        if self.controller is not None:
+            framework["controller"] = _copy_table(self.controller)
+        return {"robot": {"name": self.name}, "framework": framework,
                 "plant": asdict(self.plant), "segments": [s.to_dict() for s in self.segments]}
 
 
+def _copy_table(table: dict) -> dict:
+    return {k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in table.items()}
+
+
+def controller_table(value, where: str) -> dict:
+    """A controller table (``[framework.controller]`` or a segment's ``controller``), checked as data.
+
+    ``component`` is optional (default: the robot-wide one, else ``p`` / ``pd``) and a non-empty
+    string; every other key is a parameter of the component, a number, string, boolean or array.
+    Whether the component exists and takes these parameters is checked when it is built
+    (:func:`common.components.build_controllers`), before any process starts.
+    """
+    if not isinstance(value, dict):
+        raise ConfigError(f"{where} must be a table (component = \"p\", parameters ...), got {value!r:.80}")
+    component = value.get("component")
+    if "component" in value and (not isinstance(component, str) or not component.strip()):
+        raise ConfigError(f"{where}.component must be an installed name or 'module:Class', got {component!r:.80}")
+    for key, item in value.items():
+        if key != "component" and (item is None or isinstance(item, dict)):
+            raise ConfigError(f"{where}.{key} must be a number, string, boolean or array, got {item!r:.80}")
+    return _copy_table(value)
+
+
 def make_segment(index: int, n: int, length_m: float, distance_m=0.01, psi_rad=None,
-                 drives: dict | None = None) -> SegmentDesign:
+                 drives: dict | None = None, controller: dict | None = None) -> SegmentDesign:
     """Build and validate one segment; errors name the segment."""
     where = f"segment {index}: "
     if isinstance(n, bool) or not isinstance(n, int) or n < 3:
@@ -130,8 +161,9 @@ def make_segment(index: int, n: int, length_m: float, distance_m=0.01, psi_rad=N
     except ValidationError as exc:
         raise ConfigError(str(exc)) from exc
     table = None if drives is None else drives_from_dict(drives, n, where)
+    ctl = None if controller is None else controller_table(controller, f"{where}controller")
     return SegmentDesign(index, n, float(length_m), tuple(float(x) for x in layout.distance_m),
-                         tuple(float(x) for x in layout.psi), layout, table)
+                         tuple(float(x) for x in layout.psi), layout, table, ctl)
 
 
 def _number(section: str, name: str, value, minimum: float | None = None, strict: bool = True) -> None:
@@ -202,6 +234,11 @@ def robot_from_dict(data: dict, source: str = "robot file") -> RobotConfig:
     name = table.get("name", "demo")
     if not isinstance(name, str) or not name or any(c in name for c in "/*?$# "):
         raise ConfigError(f"{source}: robot.name must be a non-empty key chunk without / * ? $ # or space, got {name!r}")
+    raw_fw = data.get("framework", {})
+    controller = None
+    if isinstance(raw_fw, dict) and "controller" in raw_fw:
+        controller = controller_table(raw_fw["controller"], f"{source}: framework.controller")
+        data = {**data, "framework": {k: v for k, v in raw_fw.items() if k != "controller"}}
     fw = _section(data, "framework", FrameworkParams, source)
     _check_framework(fw)
     plant = _section(data, "plant", PlantParams, source)
@@ -216,14 +253,14 @@ def robot_from_dict(data: dict, source: str = "robot file") -> RobotConfig:
         raise ConfigError(f"{source}: at most {MAX_SEGMENTS} [[segments]], got {len(raw_segments)}")
     segs = []
     for i, seg in enumerate(raw_segments):
-        unknown = set(seg) - {"n", "length_m", "distance_m", "psi_rad", "drives"}
+        unknown = set(seg) - {"n", "length_m", "distance_m", "psi_rad", "drives", "controller"}
         if unknown:
             raise ConfigError(f"{source}: segment {i}: unknown key(s) {sorted(unknown)}")
         if "n" not in seg or "length_m" not in seg:
             raise ConfigError(f"{source}: segment {i}: n and length_m are required")
         segs.append(make_segment(i, seg["n"], seg["length_m"], seg.get("distance_m", 0.01), seg.get("psi_rad"),
-                                 seg.get("drives")))
-    return RobotConfig(name, tuple(segs), fw, plant)
+                                 seg.get("drives"), seg.get("controller")))
+    return RobotConfig(name, tuple(segs), fw, plant, controller)
 
 
 def parse_toml(text: str, source: str) -> dict:

@@ -1,0 +1,373 @@
+"""Exchangeable controllers (issue 21): the interface a lab implements, its context, the built-ins, the loader.
+
+The paper's framework is defined on the 2-dof manifold of Clarke coordinates, so a controller
+of one segment is any map from the desired state and the measured position on the manifold to
+a command on it (Fig. 5; the decoder eq. (6) turns that into joint displacements afterwards,
+the encoder eq. (5) gives the measured Clarke coordinates). This module fixes the names
+external code calls:
+
+- a controller is a class constructed as ``Class(context, **params)``, with
+  ``reset()`` (forget the past: the loop restarts) and
+  ``step(desired, measured, t) -> (re, im)``, the command :math:`\\bar u` [m];
+- ``desired`` is a :class:`Desired` with ``.position`` [m], ``.velocity`` [m/s] and
+  ``.acceleration`` [m/s^2], each ``(re, im)``: the trajectory of eq. (18) at the step;
+- ``measured`` is ``(re, im)`` [m]: the measured Clarke coordinates, or, with the controller
+  service's ``controller_delay_compensation = "predict"``, their prediction to the step time;
+- ``t`` [s] is the step time on the host's clock: offline from 0, live Unix time; only its
+  differences are meaningful;
+- ``context`` is a :class:`ControllerContext`: the segment and its joints, the sample time,
+  the limits and the plant's time constant.
+
+A component knows nothing of Zenoh, threads or clocks; the host (``clarke simulate``,
+:mod:`common.simulation`, or the controller service) owns admission, freshness, timing and the
+containment of a failing step (docs/components.md). :func:`step_command` is the one call both
+hosts make.
+
+Names resolve as ``"module:Class"`` (any importable module) or as an installed name, an entry
+point of the group ``clarke.controllers`` (:data:`CONTROLLER_GROUP`); the built-ins (``p``, the
+default, and ``pd``) are registered there by the project's pyproject.toml and also resolve from
+:data:`BUILTIN_CONTROLLERS` when the project runs from a plain checkout.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import importlib.metadata
+import inspect
+import math
+import types
+import typing
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+from .control import ClarkeController
+from .errors import ComponentError, ConfigError
+from .layout import JointLayout
+
+CONTROLLER_GROUP = "clarke.controllers"
+#: The built-in controllers: installed name -> ``module:Class`` (the same as their entry points).
+BUILTIN_CONTROLLERS = {"p": "common.components:PController", "pd": "common.components:PDController"}
+DEFAULT_CONTROLLER = "p"
+
+
+class Desired(NamedTuple):
+    """The desired state of one segment at a step, each ``(re, im)``: position [m], velocity [m/s], acceleration [m/s^2]."""
+
+    position: tuple[float, float]
+    velocity: tuple[float, float]
+    acceleration: tuple[float, float]
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerContext:
+    """What a controller of one segment may know, fixed at construction. Units in the names.
+
+    Attributes
+    ----------
+    segment : int
+        Segment index, base first.
+    n : int
+        Joints of the segment.
+    layout : JointLayout
+        Its joint angles and distances with decoder eq. (6) and encoder eq. (5).
+    sample_time_s : float
+        Control period :math:`T_s` [s].
+    v_max_m_s, a_max_m_s2 : float
+        Joint velocity [m/s] and acceleration [m/s^2] limits (Table I).
+    phi_max_rad, theta_max_rad : float
+        Largest bending angle and bending-plane angle [rad] (Table I).
+    distance_m : float
+        Reference distance :math:`d` of eq. (9) [m]: the workspace is
+        :math:`\\lVert\\bar\\rho\\rVert \\le d\\,\\varphi_\\mathrm{max}`.
+    plant_time_constant_s : float
+        PT1 time constant :math:`T_1` of the actuators [s] (Sec. VI: 200 ms).
+    robot : str
+        The robot's name.
+    """
+
+    segment: int
+    n: int
+    layout: JointLayout
+    sample_time_s: float
+    v_max_m_s: float
+    a_max_m_s2: float
+    phi_max_rad: float
+    theta_max_rad: float
+    distance_m: float
+    plant_time_constant_s: float
+    robot: str = "demo"
+
+
+def controller_context(robot, segment: int, sample_time_s: float | None = None) -> ControllerContext:
+    """The :class:`ControllerContext` of ``segment`` of ``robot`` (a :class:`common.robot.RobotConfig`).
+
+    ``sample_time_s`` [s]: the host's control period (default the robot file's).
+    """
+    fw, seg = robot.framework, robot.segments[segment]
+    return ControllerContext(segment, seg.n, seg.layout, float(sample_time_s or fw.sample_time_s), fw.v_max_m_s,
+                             fw.a_max_m_s2, fw.phi_max_rad, fw.theta_max_rad, seg.reference_distance_m,
+                             robot.plant.time_constant_s, robot.name)
+
+
+# ------------------------------------------------------------------------------------------ built-ins
+
+class PController:
+    """The paper's controller (Sec. V-VI): P with pre-compensation of the PT1 plant, one segment.
+
+    .. math:: \\bar u_k = \\bar\\rho_d + c_1\\dot{\\bar\\rho}_d + c_2\\ddot{\\bar\\rho}_d + K_p(\\bar\\rho_d - \\bar\\rho_k)
+
+    with the sampled plant inverse :math:`c_1 = T_s/(1-a)`, :math:`c_2 = T_s^2/(2(1-a))`,
+    :math:`a = e^{-T_s/T_1}` (derived in :mod:`common.control`).
+
+    Parameters
+    ----------
+    k_p : float or 2x2 list
+        :math:`K_p` [-] (Table I: 10; default the robot file's ``framework.k_p``).
+    precompensation : {"sampled", "continuous", "none"}
+        Feed-forward law (:class:`common.control.ClarkeController`).
+    """
+
+    def __init__(self, context: ControllerContext, k_p: float | list = 10.0, precompensation: str = "sampled"):
+        self._law = ClarkeController(k_p, context.plant_time_constant_s, context.sample_time_s,
+                                     precompensation=precompensation)
+        self._one = self._law.step_one
+
+    def reset(self) -> None:
+        """Forget the previous error."""
+        self._law.reset()
+
+    def step(self, desired: Desired, measured, t: float) -> tuple[float, float]:
+        """The command ``(re, im)`` [m] (``t`` is not used)."""
+        return self._one(desired[0], desired[1], desired[2], measured)
+
+
+class PDController(PController):
+    """:class:`PController` plus :math:`K_d(e_k - e_{k-1})/T_s` (Sec. V, the PD controllers of [8]).
+
+    Parameters
+    ----------
+    k_p : float or 2x2 list
+        :math:`K_p` [-] (default the robot file's ``framework.k_p``).
+    k_d_s : float or 2x2 list
+        :math:`K_d` [s] (default the robot file's ``framework.k_d_s``); 0 is the P controller.
+    precompensation : {"sampled", "continuous", "none"}
+        Feed-forward law.
+    """
+
+    def __init__(self, context: ControllerContext, k_p: float | list = 10.0, k_d_s: float | list = 0.0,
+                 precompensation: str = "sampled"):
+        self._law = ClarkeController(k_p, context.plant_time_constant_s, context.sample_time_s, k_d=k_d_s,
+                                     precompensation=precompensation)
+        self._one = self._law.step_one
+
+
+#: The robot file's ``framework`` keys that are the defaults of a built-in's parameters.
+_LEGACY_DEFAULTS = {PController: ("k_p",), PDController: ("k_p", "k_d_s")}
+
+
+# ------------------------------------------------------------------------------------------ the loader
+
+@functools.lru_cache(maxsize=None)
+def _installed(group: str) -> dict[str, str]:
+    """Entry points of ``group``: name -> ``module:attr`` (empty when the project is not installed)."""
+    try:
+        return {ep.name: ep.value for ep in importlib.metadata.entry_points(group=group)}
+    except Exception:  # noqa: BLE001 -- a broken distribution's metadata: only the built-ins then
+        return {}
+
+
+def installed_controllers() -> dict[str, str]:
+    """Every controller resolvable by name: installed name -> ``module:Class`` (built-ins included)."""
+    return {**BUILTIN_CONTROLLERS, **_installed(CONTROLLER_GROUP)}
+
+
+def load_controller_class(name: str) -> type:
+    """The class named ``name``: ``"module:Class"`` or an installed name (``"p"``, ``"pd"``, ...).
+
+    Raises ConfigError naming it: unknown name, a module that does not import, no such class,
+    or a class without callable ``reset`` and ``step``.
+    """
+    if not isinstance(name, str) or not name.strip():
+        raise ConfigError(f"controller component must be a name or 'module:Class', got {name!r}")
+    ref = name if ":" in name else installed_controllers().get(name)
+    if ref is None:
+        raise ConfigError(f"controller {name!r} is not installed (installed: {', '.join(sorted(installed_controllers()))}); "
+                          f"give 'module:Class' for a class of your own")
+    module_name, _, attr = ref.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:  # noqa: BLE001 -- whatever a lab's module raises on import is its error
+        raise ConfigError(f"controller {name!r}: module {module_name!r} does not import: "
+                          f"{type(exc).__name__}: {_one_line(exc)}") from None
+    cls = module
+    for part in attr.split("."):
+        cls = getattr(cls, part, None)
+        if cls is None:
+            raise ConfigError(f"controller {name!r}: module {module_name!r} has no {attr!r}")
+    missing = [m for m in ("reset", "step") if not callable(getattr(cls, m, None))]
+    if not callable(cls) or missing:
+        raise ConfigError(f"controller {name!r}: {attr} is not a controller class: it lacks "
+                          f"{' and '.join(f'{m}()' for m in missing) or 'a constructor'}")
+    return cls
+
+
+def parameters(cls) -> dict[str, inspect.Parameter]:
+    """The parameters of a component class after ``context`` (name -> :class:`inspect.Parameter`)."""
+    try:
+        sig = inspect.signature(cls)
+    except (TypeError, ValueError):
+        return {}
+    params = list(sig.parameters.values())
+    return {p.name: p for p in params[1:]}
+
+
+def _hints(cls) -> dict[str, Any]:
+    try:
+        return typing.get_type_hints(cls.__init__)
+    except Exception:  # noqa: BLE001 -- unresolvable annotations: the constructor checks itself
+        return {}
+
+
+def _accepts(hint, value) -> bool:
+    """Whether a TOML value fits an annotation (float, int, bool, str, list, tuple, their unions); others pass."""
+    if hint is Any or hint is inspect.Parameter.empty:
+        return True
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        return any(_accepts(h, value) for h in typing.get_args(hint))
+    if hint is type(None):
+        return value is None
+    if origin in (list, tuple) or hint in (list, tuple):
+        return isinstance(value, (list, tuple))
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint in (int, str):
+        return isinstance(value, hint) and not isinstance(value, bool)
+    return True
+
+
+def _type_name(hint) -> str:
+    return getattr(hint, "__name__", None) or str(hint).replace("typing.", "")
+
+
+def check_parameters(cls, name: str, params: dict, where: str = "") -> None:
+    """Unknown parameters and values of the wrong type for ``cls``'s annotations raise ConfigError naming them."""
+    known = parameters(cls)
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in known.values())
+    named = {k: p for k, p in known.items()
+             if p.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)}
+    unknown = sorted(set(params) - set(named))
+    if unknown and not takes_any:
+        raise ConfigError(f"{where}controller {name!r}: unknown parameter(s) {', '.join(unknown)}; "
+                          f"known: {', '.join(named) or 'none'}")
+    hints = _hints(cls)
+    for key, value in params.items():
+        if key in hints and not _accepts(hints[key], value):
+            raise ConfigError(f"{where}controller {name!r}: {key} must be {_type_name(hints[key])}, "
+                              f"got {value!r:.80} ({type(value).__name__})")
+
+
+@dataclass(frozen=True)
+class ComponentSpec:
+    """A component as named for one segment: its name (as written) and its parameters."""
+
+    name: str
+    params: dict
+
+
+def controller_specs(robot, override: str | None = None) -> list[ComponentSpec]:
+    """The controller of every segment of ``robot``: name and parameters, before loading.
+
+    Precedence per segment: ``override`` (``--controller``; the segments' own tables then do not
+    apply) > the segment's ``controller`` table > ``[framework.controller]`` > the default,
+    ``pd`` when ``framework.k_d_s > 0`` and ``p`` otherwise (as before components). A segment
+    naming the robot-wide component gets the robot-wide parameters under its own.
+    """
+    wide = dict(robot.controller or {})
+    wide_name = wide.pop("component", None)
+    if override:
+        wide_name, wide = (override, wide) if override == wide_name else (override, {})
+    default = wide_name or ("pd" if robot.framework.k_d_s > 0 else DEFAULT_CONTROLLER)
+    if wide_name in ("p", BUILTIN_CONTROLLERS["p"]) and robot.framework.k_d_s > 0:
+        raise ConfigError(f"framework.k_d_s = {robot.framework.k_d_s!r} is a parameter of pd, but the controller "
+                          f"is {wide_name!r}; name pd, or set k_d_s = 0")
+    out = []
+    for seg in robot.segments:
+        own = dict(seg.controller or {}) if not override else {}
+        name = own.pop("component", default)
+        params = {**(wide if name == default else {}), **own}
+        out.append(ComponentSpec(name, params))
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class HostedController:
+    """A built controller of one segment: its name (as written), the object, its context."""
+
+    name: str
+    component: Any
+    context: ControllerContext
+
+
+def build_controllers(robot, segments=None, sample_time_s: float | None = None,
+                      override: str | None = None) -> dict[int, HostedController]:
+    """Load, check and construct the controller of each of ``segments`` (default all): ``{segment: hosted}``.
+
+    Every check happens here, before a host starts: the name resolves, the class has ``reset``
+    and ``step``, the parameters are known and of the annotated types, and the constructor
+    accepts them (e.g. a gain that makes the sampled loop unstable). Raises ConfigError, one
+    line naming the segment, the component and the parameter.
+    """
+    specs = controller_specs(robot, override)
+    segments = range(len(robot.segments)) if segments is None else segments
+    out = {}
+    for s in segments:
+        spec, where = specs[s], f"segment {s}: "
+        cls = load_controller_class(spec.name)
+        params = {key: getattr(robot.framework, key) for key in _LEGACY_DEFAULTS.get(cls, ())}
+        params.update(spec.params)
+        check_parameters(cls, spec.name, params, where)
+        context = controller_context(robot, s, sample_time_s)
+        try:
+            component = cls(context, **params)
+        except Exception as exc:  # noqa: BLE001 -- a constructor's refusal is a configuration error
+            raise ConfigError(f"{where}controller {spec.name!r}: {type(exc).__name__}: {_one_line(exc)}") from None
+        out[s] = HostedController(spec.name, component, context)
+    return out
+
+
+# ------------------------------------------------------------------------------------------ one step
+
+def step_command(hosted: HostedController, desired: Desired, measured, t: float) -> tuple[float, float]:
+    """One step of ``hosted``'s component, its result checked: the command ``(re, im)`` [m] as floats.
+
+    Raises :class:`~common.errors.ComponentError` with ``kind`` ``raised`` (the component raised),
+    ``shape`` (not two numbers) or ``non_finite`` (NaN or Inf); the message names the segment and
+    the component. Both hosts call this: the offline loop lets the error end the run, the
+    controller service contains it (no command, the segment holds).
+    """
+    try:
+        result = hosted.component.step(desired, measured, t)
+    except Exception as exc:  # noqa: BLE001 -- whatever a component raises is contained by its host
+        raise ComponentError("raised", _where(hosted) + f"raised {type(exc).__name__}: {_one_line(exc)}") from exc
+    try:
+        re, im = result
+        if isinstance(re, (bool, str, bytes)) or isinstance(im, (bool, str, bytes)):
+            raise TypeError
+        re, im = float(re), float(im)
+    except (TypeError, ValueError):
+        raise ComponentError("shape", _where(hosted) + f"returned {result!r:.80}, not (re, im)") from None
+    if not (math.isfinite(re) and math.isfinite(im)):
+        raise ComponentError("non_finite", _where(hosted) + f"returned ({re!r}, {im!r})")
+    return re, im
+
+
+def _where(hosted: HostedController) -> str:
+    return f"segment {hosted.context.segment}: controller {hosted.name!r} "
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__

@@ -1,0 +1,87 @@
+"""Controllers of a lab that does not exist, for the tests of the component seam (issue 21).
+
+Loaded as ``component_helpers:<Class>`` with tests/ on ``PYTHONPATH`` (the unit tests have it
+on ``sys.path``; the integration tests put it in the services' environment). Nothing in the
+project imports this module.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+
+class Raiser:
+    """Raises on every step."""
+
+    def __init__(self, context):
+        self.context = context
+
+    def reset(self):
+        pass
+
+    def step(self, desired, measured, t):
+        raise RuntimeError("this controller always fails")
+
+
+class NanReturner(Raiser):
+    """Returns NaN on every step."""
+
+    def step(self, desired, measured, t):
+        return (math.nan, 0.0)
+
+
+class WrongShape(Raiser):
+    """Returns three numbers."""
+
+    def step(self, desired, measured, t):
+        return (0.0, 0.0, 0.0)
+
+
+class Sleeper(Raiser):
+    """Tracks like a plain P law, but each step sleeps ``sleep_s`` (default 50 ms) first."""
+
+    def __init__(self, context, sleep_s: float = 0.05):
+        super().__init__(context)
+        self.sleep_s = sleep_s
+
+    def step(self, desired, measured, t):
+        time.sleep(self.sleep_s)
+        return desired.position
+
+
+class TimeAware:
+    """A law that uses every input and the step time: u = p_d + T_1 v_d + g (p_d - m) + c (t - t_0).
+
+    Its output depends on the time and on its memory (``t_0``, set at the first step after a
+    reset), so equal commands from two hosts mean they call it with the same arguments.
+    """
+
+    def __init__(self, context, gain: float = 5.0, drift_m_s: float = 1e-4):
+        self.t1, self.gain, self.drift = context.plant_time_constant_s, gain, drift_m_s
+        self.t0 = None
+
+    def reset(self):
+        self.t0 = None
+
+    def step(self, desired, measured, t):
+        if self.t0 is None:
+            self.t0 = t
+        (pr, pi), (vr, vi), (mr, mi) = desired.position, desired.velocity, measured
+        c = self.drift * (t - self.t0)
+        return (pr + self.t1 * vr + self.gain * (pr - mr) + c, pi + self.t1 * vi + self.gain * (pi - mi) + c)
+
+
+class NoStep:
+    """A class without step()."""
+
+    def __init__(self, context):
+        pass
+
+    def reset(self):
+        pass
+
+
+def this_module_imports_fine():
+    """Present so that a missing class is told apart from a missing module."""
+    return True
