@@ -73,6 +73,8 @@ class Settings:
     max_future_s: float = 0.05                # messages stamped further ahead are rejected (clock skew)
     measured_max_age_samples: float = 3.0     # controller: measured older than this many samples is ignored
     controller_delay_compensation: str = "predict"  # controller: "predict" measured to now (PT1 model), or "none"
+    controller_component: str = ""            # controller: every segment's component, over the robot file's ("": its own)
+    component_budget_s: float | None = None   # controller: a step taking longer is discarded (default half a sample)
     goal_max_lead_s: float = 5.0              # trajectory: a goal may start at most this far ahead of now
     stats_period_s: float = 1.0
     planner_source: str = "command"           # "command" (clarke goto) or "sampler" (Sec. III)
@@ -123,6 +125,10 @@ class Settings:
         """The control loop's sample time [s]: ``sample_time_s``, else the robot file's ``framework.sample_time_s``."""
         return self.sample_time_s or robot.framework.sample_time_s
 
+    def component_budget_for(self, robot) -> float:
+        """The longest a component's step may take [s]: ``component_budget_s``, else half the sample time."""
+        return self.component_budget_s or 0.5 * self.sample_time_for(robot)
+
     @property
     def robot_id(self) -> int | None:
         """The robot id carried by 29-bit CAN ids (``can_robot_id``), None for 11-bit ids (``can_robot_id`` < 0)."""
@@ -156,6 +162,7 @@ FLOAT_RANGES = {
     "max_age_s": (0.0, 60.0, True),
     "max_future_s": (0.0, 60.0, True),
     "measured_max_age_samples": (1.0, 1000.0, False),
+    "component_budget_s": (0.0, 1.0, True),
     "goal_max_lead_s": (0.0, 3600.0, False),
     "stats_period_s": (0.01, 3600.0, False),
     "planner_dwell_s": (0.0, 3600.0, False),
@@ -302,8 +309,8 @@ def _check(s: Settings, label=None) -> Settings:
     label = label or _Labels()
     for name, (low, high, low_excluded) in FLOAT_RANGES.items():
         value = getattr(s, name)
-        if value is None and name in ("sample_time_s", "sim_feedback_period_s"):
-            continue                                    # default: the robot file's sample time
+        if value is None and name in ("sample_time_s", "sim_feedback_period_s", "component_budget_s"):
+            continue                                    # default: from the robot file's sample time
         if not (math.isfinite(value) and (value > low if low_excluded else value >= low) and value <= high):
             raise ConfigError(f"{label(name)} must be a finite number {_interval(low, high, low_excluded)}, "
                               f"got {value!r}")

@@ -8,6 +8,10 @@ Timing of one sample k (period :math:`T_s`): the sensors report :math:`y_k + w_k
 turns that into measured Clarke coordinates; the controller combines them with the desired
 state at :math:`t_k` into a command, which the decoder maps to joint targets held by the
 actuators over :math:`[t_k, t_{k+1})`. The open loop sends the desired position as the command.
+The controller of each segment is the component the robot file names (:mod:`common.components`),
+called once per segment and step through :func:`common.components.step_command`, exactly as
+the controller service calls it; a step that fails ends the run with its
+:class:`~common.errors.ComponentError`.
 Segments may differ in joint count and layout: their joints are stacked into one vector and
 the decoders into one block-diagonal matrix, so one step costs a few small matrix products.
 """
@@ -20,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .actuator import PT1Actuators
-from .control import ClarkeController
+from .components import Desired, build_controllers, step_command
 from .errors import ValidationError
 from .robot import RobotConfig
 from .sampler import sample_clarke
@@ -88,11 +92,12 @@ def _block(matrices) -> np.ndarray:
 
 
 def simulate(robot: RobotConfig, motion: Motion, seed: int, closed_loop: bool = True,
-             settle_s: float = 2.0) -> SimulationResult:
+             settle_s: float = 2.0, controller: str | None = None) -> SimulationResult:
     """Run the sampled loop from the start configuration until ``settle_s`` after the motion ends.
 
     The noise generator is seeded from ``seed`` independently of the planner, so the open and
     the closed loop of one seed see the same noise sequence; the result is deterministic.
+    ``controller``: every segment's component (``--controller``), over the robot file's.
     """
     import time
 
@@ -111,7 +116,9 @@ def simulate(robot: RobotConfig, motion: Motion, seed: int, closed_loop: bool = 
     start_joints = motion.starts.reshape(-1) @ dec_t
     noise_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
     actuators = PT1Actuators(start_joints, plant.time_constant_s, ts, plant.noise_amplitude_m, noise_rng)
-    controller = ClarkeController(fw.k_p, plant.time_constant_s, ts, k_d=fw.k_d_s, segments=S)
+    hosted = list(build_controllers(robot, sample_time_s=ts, override=controller).values()) if closed_loop else []
+    for h in hosted:
+        h.component.reset()
 
     N = start_joints.shape[0]
     meas_j = np.empty((steps, N))
@@ -124,10 +131,22 @@ def simulate(robot: RobotConfig, motion: Motion, seed: int, closed_loop: bool = 
         meas_j[k] = m
         mc = (m @ enc_t).reshape(S, 2)
         meas_c[k] = mc
-        u = controller.step(pos[k], vel[k], acc[k], mc) if closed_loop else pos[k]
-        command[k] = u
-        actuators.step(u.reshape(-1) @ dec_t)
+        if closed_loop:
+            command[k] = controller_commands(hosted, pos[k], vel[k], acc[k], mc, float(t[k]))
+        else:
+            command[k] = pos[k]
+        actuators.step(command[k].reshape(-1) @ dec_t)
     return SimulationResult(
         robot, motion, closed_loop, t, pos, vel, acc, command, meas_c,
         np.split(meas_j, split, axis=1), np.split(true_j, split, axis=1),
         time.perf_counter() - wall0)
+
+
+def controller_commands(hosted, position, velocity, acceleration, measured, t: float) -> list[tuple[float, float]]:
+    """One step of every segment's controller: the commands ``[(re, im)]`` [m], base first.
+
+    ``position``, ``velocity``, ``acceleration`` and ``measured`` are ``(S, 2)`` [m, m/s, m/s^2, m],
+    ``t`` the step time [s]; each segment's component gets its row as ``(re, im)`` floats.
+    """
+    p, v, a, m = position.tolist(), velocity.tolist(), acceleration.tolist(), measured.tolist()
+    return [step_command(h, Desired(p[s], v[s], a[s]), m[s], t) for s, h in enumerate(hosted)]
