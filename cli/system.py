@@ -11,7 +11,8 @@ def cmd_simulate(args) -> int:
     from orchestration.simulate import run_simulation
 
     summary = run_simulation(args.out, seed=args.seed, segment_count=args.segment_count, mode=args.mode,
-                             robot_file=args.robot_file, settle_s=args.settle, progress=_out)
+                             robot_file=args.robot_file, settle_s=args.settle, progress=_out,
+                             controller=args.controller)
     o = summary["overall"]
     if not o["all_within_limits"]:
         _out("FAILED: a segment exceeded v_max or a_max (see summary.json)")
@@ -26,7 +27,8 @@ def cmd_demo(args) -> int:
     summary = run_demo(args.out, seed=args.seed, robot_file=args.robot_file, settle_s=args.settle,
                        can_interface=args.can_interface, can_channel=args.can_channel, progress=_out,
                        hosts=args.hosts, security=args.security, bus_protocol=args.bus_protocol,
-                       viewer=args.viewer, viewer_port=args.viewer_port, viewer_wait_s=args.viewer_wait)
+                       viewer=args.viewer, viewer_port=args.viewer_port, viewer_wait_s=args.viewer_wait,
+                       controller=args.controller)
     if not summary["overall"]["all_within_limits"]:
         _out("FAILED: a segment exceeded v_max or a_max (see summary.json)")
         return 1
@@ -50,6 +52,7 @@ def add_commands(sub) -> None:
     _deprecated_alias(s, "--robot", "robot_file", "--robot-file", metavar="FILE",
                       later="--robot will name the robot, as in run, status and goto")
     s.add_argument("--settle", type=float, default=2.0, help="seconds simulated after the motion ends")
+    _controller_option(s)
     s.set_defaults(func=cmd_simulate)
 
     s = sub.add_parser("demo", help="the paper's motion on the networked system: every service its own process")
@@ -76,4 +79,12 @@ def add_commands(sub) -> None:
                    help="the viewer's WebSocket port (default: 8765, or any free port if that is taken; 0: any)")
     s.add_argument("--viewer-wait", dest="viewer_wait", type=float, default=0.0, metavar="S",
                    help="wait up to S seconds for a Foxglove client before the motion (default 0: no wait)")
+    _controller_option(s)
     s.set_defaults(func=cmd_demo)
+
+
+def _controller_option(parser) -> None:
+    parser.add_argument("--controller", default=None, metavar="NAME|module:Class",
+                        help="every segment's controller: an installed name (p, pd, ...) or a class of your own as "
+                             "module:Class (on PYTHONPATH), over the robot file's [framework.controller] "
+                             "(docs/components.md)")

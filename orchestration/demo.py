@@ -36,6 +36,7 @@ from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
+from common.components import build_controllers
 from common.config import Settings, load_settings
 from common.drives import check_drives_fit
 from common.errors import ClarkeError, ConfigError
@@ -149,7 +150,7 @@ def _check_choices(hosts: int, security: str) -> None:
 
 
 def _service_env(motion, seed: int, robot_file, can_interface: str, can_channel: str,
-                 bus_protocol: str = "clarke") -> dict:
+                 bus_protocol: str = "clarke", controller: str = "") -> dict:
     """The settings every process of the demo shares (its placement adds endpoints and security)."""
     env = dict(os.environ, CLARKE_STATS_PERIOD_S="0.5", PYTHONUNBUFFERED="1",
                CLARKE_SIM_START_CLARKE_M=",".join(repr(float(x)) for x in motion.starts.reshape(-1)),
@@ -160,6 +161,8 @@ def _service_env(motion, seed: int, robot_file, can_interface: str, can_channel:
             del env[name]   # the placement decides these
     if robot_file:
         env["CLARKE_ROBOT_FILE"] = str(robot_file)
+    if controller:
+        env["CLARKE_CONTROLLER_COMPONENT"] = controller
     return env
 
 
@@ -261,7 +264,7 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
              settle_s: float = 2.0, can_interface: str = "virtual", can_channel: str = "vcan0",
              progress=print, hosts: int = 1, security: str = "off", link_proxy: bool = False,
              during_motion=None, bus_protocol: str | None = None, viewer: bool = False,
-             viewer_port: int | None = None, viewer_wait_s: float = 0.0) -> dict:
+             viewer_port: int | None = None, viewer_wait_s: float = 0.0, controller: str | None = None) -> dict:
     """Run the demo; returns its summary (also written to ``summary.json``).
 
     ``link_proxy`` (3 hosts): the routers' link passes a delay proxy on ``ops``
@@ -277,8 +280,12 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
     (None: the ``viewer_port`` setting if free, else any free port; :mod:`orchestration.demo_view`);
     its URL is printed before the motion, which waits up to ``viewer_wait_s`` [s] for a client.
 
+    ``controller``: every segment's controller component (a name or ``module:Class``), over the
+    robot file's; None: ``CLARKE_CONTROLLER_COMPONENT``, ``[services] controller_component``, else
+    the robot file's ``[framework.controller]`` (:mod:`common.components`).
+
     Every input is checked before any process starts: seed, settle time [s] and the run's
-    length (:mod:`common.limits`), the robot file and the settings.
+    length (:mod:`common.limits`), the robot file, the settings and the controllers (built once here).
     """
     check_viewer_choices(viewer, hosts, viewer_port, viewer_wait_s)
     _check_choices(hosts, security)
@@ -286,10 +293,12 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
     settle_s = check_duration("settle_s", settle_s)
     viewer_wait_s = check_duration("viewer_wait_s", viewer_wait_s)
     # The demo's own settings, from the flags, the environment and the robot file like the services' (checked).
-    resolved, data = load_settings({"robot_file": robot_file, "bus_protocol": bus_protocol})
-    robot_file, bus_protocol = resolved.robot_file, resolved.bus_protocol
+    resolved, data = load_settings({"robot_file": robot_file, "bus_protocol": bus_protocol,
+                                    "controller_component": controller})
+    robot_file, bus_protocol, controller = resolved.robot_file, resolved.bus_protocol, resolved.controller_component
     start_timeout_s = resolved.demo_start_timeout_s
     robot = robot_from_dict(data, robot_file) if robot_file else load_robot(None)   # the file is read once
+    build_controllers(robot, sample_time_s=resolved.sample_time_for(robot), override=controller or None)
     # Before any process starts: the bridge would refuse it.
     if bus_protocol == "canopen":
         check_drives_fit(robot)
@@ -302,7 +311,7 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
         raise ConfigError("the networked demo uses the robot file's trajectory_mode; pass a robot file to change it")
     motion = plan_demo_motion(robot, seed, mode)
     check_run_length(robot, motion, settle_s)          # the offline open-loop model of the same run
-    env = _service_env(motion, seed, robot_file, can_interface, can_channel, bus_protocol)
+    env = _service_env(motion, seed, robot_file, can_interface, can_channel, bus_protocol, controller)
     if viewer:
         view_host = resolved.viewer_host
         view_port, view_note = choose_viewer_port(view_host, viewer_port, resolved.viewer_port)

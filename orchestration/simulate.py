@@ -15,6 +15,7 @@ import os
 import time
 from pathlib import Path
 
+from common.components import build_controllers
 from common.limits import check_duration, check_seed, check_simulated_samples
 from common.robot import RobotConfig, load_robot
 from common.simulation import Motion, plan_demo_motion, simulate
@@ -55,7 +56,7 @@ def draw_or_skip(closed, out_dir: Path, open_loop=None, progress=lambda line: No
 
 def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None = None, mode: str | None = None,
                    robot_file: str | Path | None = None, settle_s: float = 2.0,
-                   progress=lambda line: None) -> dict:
+                   progress=lambda line: None, controller: str | None = None) -> dict:
     """Simulate, record, plot (without matplotlib: skipped, one progress line) and summarize; returns the summary dict.
 
     ``robot_file`` None: ``CLARKE_ROBOT_FILE``, else the paper robot (as every command takes it).
@@ -63,7 +64,8 @@ def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None
     repeated beyond them); default, the robot file's segments. ``progress`` receives one
     human-readable line per stage. Every input is checked before anything is allocated or
     written (:mod:`common.limits`): the seed, the settle time [s], the robot file, and the
-    run's samples x segments.
+    run's samples x segments, and every segment's controller (``controller``: the component of
+    every segment, a name or ``module:Class``, over the robot file's; :mod:`common.components`).
     """
     check_seed("seed", seed)
     settle_s = check_duration("settle_s", settle_s)
@@ -71,6 +73,7 @@ def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None
     if segment_count is not None:
         robot = robot.with_segment_count(segment_count)
     segments = len(robot.segments)
+    names = sorted({h.name for h in build_controllers(robot, override=controller).values()})
     mode = mode or robot.framework.trajectory_mode
     motion = plan_demo_motion(robot, seed, mode)
     check_run_length(robot, motion, settle_s)
@@ -78,10 +81,10 @@ def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None
     out.mkdir(parents=True, exist_ok=True)
     progress(f"planned {segments} segments (seed {seed}, mode {mode}): own durations "
              + ", ".join(f"{d:.2f}" for d in motion.durations_s)
-             + f" s -> synchronized {motion.trajectory.duration_s:.3f} s")
+             + f" s -> synchronized {motion.trajectory.duration_s:.3f} s; controller {', '.join(names)}")
     results = {}
     for loop in ("closed", "open"):
-        res = simulate(robot, motion, seed, closed_loop=(loop == "closed"), settle_s=settle_s)
+        res = simulate(robot, motion, seed, closed_loop=(loop == "closed"), settle_s=settle_s, controller=controller)
         simulated = res.time_s[-1] + robot.framework.sample_time_s
         progress(f"{loop} loop: {len(res.time_s)} samples of {robot.framework.sample_time_s * 1e3:g} ms, "
                  f"{simulated:.2f} s simulated in {res.wall_time_s * 1e3:.1f} ms "
