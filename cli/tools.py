@@ -1,4 +1,4 @@
-"""`clarke dbc`, `busload`, `certs`: the CAN database and bus load of a robot, the certificates and credentials of the security profile."""
+"""`clarke dbc`, `busload`, `certs`, `components`: the CAN database and bus load of a robot, the certificates and credentials of the security profile, the installed components."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import json
 import sys
 
 from cli.console import out as _out
+from common.errors import ClarkeError
 
 
 def cmd_dbc(args) -> int:
@@ -64,8 +65,43 @@ def cmd_certs(args) -> int:
     return 0
 
 
+def cmd_components(args) -> int:
+    """``clarke components``: the installed controllers, their parameters, and what a robot file runs on each segment."""
+    import inspect
+
+    from common.components import build_controllers, installed_controllers, load_controller_class, parameters
+
+    listing = {}
+    for name, ref in sorted(installed_controllers().items()):
+        try:
+            cls = load_controller_class(name)
+        except ClarkeError as exc:
+            listing[name] = {"class": ref, "error": str(exc)}
+            continue
+        listing[name] = {"class": ref, "parameters": {
+            p.name: (None if p.default is inspect.Parameter.empty else p.default) for p in parameters(cls).values()
+            if p.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)}}
+    report = {"controllers": listing}
+    if args.robot_file or args.controller:
+        from common.robot import load_robot
+
+        robot = load_robot(args.robot_file)
+        report["segments"] = {str(s): h.name for s, h in build_controllers(robot, override=args.controller).items()}
+    if args.json:
+        _out(json.dumps(report, indent=2, default=repr))
+        return 0
+    _out("installed controllers (entry points of clarke.controllers; any other class as module:Class):")
+    for name, entry in listing.items():
+        params = ", ".join(f"{k}={v!r}" for k, v in entry.get("parameters", {}).items())
+        _out(f"  {name:<10} {entry['class']:<40} {entry.get('error') or params}")
+    _out("  (p and pd take k_p and k_d_s from the robot file's framework.k_p and framework.k_d_s by default)")
+    for s, name in report.get("segments", {}).items():
+        _out(f"segment {s}: {name}")
+    return 0
+
+
 def add_commands(sub) -> None:
-    """dbc, busload, certs."""
+    """dbc, busload, certs, components."""
     s = sub.add_parser("dbc", help="the CAN database (DBC) of a robot's frames, for cantools and bus tools")
     s.add_argument("--robot-file", dest="robot_file", default=None, help="robot file (default the paper's robot)")
     s.add_argument("--fd", action="store_true", help="CAN FD command frames (one per segment)")
@@ -95,3 +131,11 @@ def add_commands(sub) -> None:
     s.add_argument("--print-acl", metavar="ROBOT", help="print the routers' access control for ROBOT as JSON, write nothing")
     s.add_argument("--router", action="append", help="with --print-acl: a router's certificate name (repeatable)")
     s.set_defaults(func=cmd_certs)
+
+    s = sub.add_parser("components", help="the installed controllers and their parameters (docs/components.md)")
+    s.add_argument("--robot-file", dest="robot_file", default=None,
+                   help="also check this robot file's controllers and list each segment's")
+    s.add_argument("--controller", default=None, metavar="NAME|module:Class",
+                   help="with the segments: this controller on every segment, as simulate --controller")
+    s.add_argument("--json", action="store_true", help="print the listing as JSON")
+    s.set_defaults(func=cmd_components)

@@ -103,3 +103,17 @@ def test_a_bad_controller_is_one_line_and_exit_2_before_anything_starts(command,
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"clarke {head}: error: ") and fragment in lines[0], lines
     assert not (out / "summary.json").exists() and not (out / "recording.mcap").exists()
+
+
+def test_components_lists_the_installed_controllers_and_a_robot_files_segments(tmp_path):
+    done = clarke("components", "--json")
+    assert done.returncode == 0, done.stderr
+    listing = json.loads(done.stdout)["controllers"]
+    assert listing["p"] == {"class": "common.components:PController",
+                            "parameters": {"k_p": 10.0, "precompensation": "sampled"}}
+    assert listing["pd"]["parameters"] == {"k_p": 10.0, "k_d_s": 0.0, "precompensation": "sampled"}
+    path = robot_file(tmp_path, '[framework.controller]\ncomponent = "pd"\n',
+                      'controller = { component = "component_helpers:TimeAware" }')
+    done = clarke("components", "--robot-file", str(path))
+    assert done.returncode == 0, done.stderr
+    assert "segment 0: component_helpers:TimeAware" in done.stdout and "segment 3: pd" in done.stdout
