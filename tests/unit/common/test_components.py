@@ -172,3 +172,18 @@ def test_results_that_are_not_two_numbers_are_shape_errors():
         assert info.value.kind == "shape", value
     ok = components.HostedController("x", Returns(np.array([1.0, math.pi])), components.controller_context(paper_demo(), 0))
     assert step_command(ok, None, None, 0.0) == (1.0, math.pi)
+
+
+@pytest.mark.parametrize("k_d_s", [0.0, 0.02])
+def test_simulate_through_the_components_is_the_batched_controller_of_before(k_d_s):
+    """clarke simulate's per-segment component calls give exactly the commands of ClarkeController.step
+    over all segments at once (the offline loop before components), on the same desired and measured."""
+    from common.simulation import plan_demo_motion, simulate
+
+    robot = _robot(framework={"k_d_s": k_d_s})
+    res = simulate(robot, plan_demo_motion(robot, 5), 5)
+    batched = ClarkeController(robot.framework.k_p, robot.plant.time_constant_s, robot.framework.sample_time_s,
+                               k_d=k_d_s, segments=len(robot.segments))
+    expected = np.array([batched.step(res.desired_position[k], res.desired_velocity[k], res.desired_acceleration[k],
+                                      res.measured_position[k]) for k in range(len(res.time_s))])
+    assert np.array_equal(res.command, expected)
