@@ -9,6 +9,11 @@ the wheel is built without Zenoh's ``stats`` feature). Its Rust log has both:
   ``Expected extension`` for no credentials; the user is not named) and at WARN on
   ``zenoh_link_tls::unicast`` (``invalid peer certificate: ...``, ``peer sent no certificates``);
   an accepted link is one DEBUG line there too (``New transport link accepted``);
+- a link closed unread because ``accept_pending`` (100 by default) links are already in their
+  handshake: one TRACE line on ``zenoh_transport::unicast::manager`` (``Closing link for
+  preventing potential DoS``), and no line on the accept target. Measured: of 500 garbage
+  connections opened back to back, 7 on an idle machine and 3 under CI load went this way. That
+  target logs a few lines per link at TRACE (accepting, opened, closed), none per message;
 - a denied message: one TRACE line on ``zenoh::net::routing::interceptor::access_control``, naming
   the user (``... Username(viewer) ... is unauthorized to Put (ingress) on <key>``). But that
   target logs every message at TRACE, allowed ones too (2,020 lines for 1,000 allowed and 1,000
@@ -31,7 +36,11 @@ import threading
 from collections import Counter
 
 #: Zenoh's log filter for a router: errors, plus the lines of refused and accepted links.
-DEFAULT_FILTER = "error,zenoh_transport::unicast::establishment::accept=debug,zenoh_link_tls::unicast=warn"
+DEFAULT_FILTER = ("error,zenoh_transport::unicast::establishment::accept=debug,zenoh_link_tls::unicast=warn,"
+                  "zenoh_transport::unicast::manager=trace")
+#: The target raised to TRACE for its one line of a link closed at the pending limit; its other
+#: lines are dropped, neither counted nor passed on.
+MANAGER_TARGET = "zenoh_transport::unicast::manager"
 #: Where a router's denials are logged (TRACE; add ``<this>=trace`` to RUST_LOG to count them).
 ACL_TARGET = "zenoh::net::routing::interceptor::access_control"
 
@@ -60,8 +69,13 @@ class LogState:
 
 def classify(line: str, state: LogState) -> tuple[str, str] | None:
     """What a line of Zenoh's log counts as: ``("refused", reason)``, ``("accepted", "")``,
-    ``("denied", "<user>:<kind>")``, ``("allowed", "")``, ``("cache", "")`` or None (not ours: pass it on)."""
+    ``("denied", "<user>:<kind>")``, ``("allowed", "")``, ``("cache", "")``, ``("dropped", "")`` (a
+    line of :data:`MANAGER_TARGET` that is not a refusal) or None (not ours: pass it on)."""
     line = _ANSI.sub("", line)
+    if MANAGER_TARGET in line:
+        if "preventing potential DoS" in line:
+            return "refused", "accept_pending_full"
+        return "dropped", ""
     if "zenoh_transport::unicast::establishment::accept" in line:
         if "New transport link accepted" in line:
             return "accepted", ""

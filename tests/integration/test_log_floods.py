@@ -210,14 +210,19 @@ GARBAGE_CONNECTIONS = 500
 
 def test_garbage_connections_to_the_router_are_counted_not_logged(viewer):
     """Zenoh's Rust logger writes to the fd, past Python logging: the router counts its lines of
-    failed links (services/router_log.py) instead of passing them on (before: 181 KB for 500)."""
+    failed links (services/router_log.py) instead of passing them on (before: 181 KB for 500).
+
+    A connection that finds ``accept_pending`` links already in their handshake is closed unread
+    and counted as ``accept_pending_full`` (3 of 500 in one CI run): the two reasons add up to
+    every connection."""
     procs, bus = viewer["procs"], viewer["bus"]
     _, router, log = procs.procs[0]
     assert router.poll() is None
     host, port = procs.endpoint.removeprefix("tcp/").rsplit(":", 1)
 
     def refused():
-        return ((bus.stats("demo", "router") or {}).get("detail", {}).get("refused") or {}).get("link_error", 0)
+        counts = (bus.stats("demo", "router") or {}).get("detail", {}).get("refused") or {}
+        return counts.get("link_error", 0) + counts.get("accept_pending_full", 0)
     before, before_bytes = refused(), log.stat().st_size
     payload = bytes(range(7, 71))           # 64 bytes that are no Zenoh handshake
     for _ in range(GARBAGE_CONNECTIONS):

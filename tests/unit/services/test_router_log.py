@@ -44,3 +44,15 @@ def test_denials_per_user_and_kind_but_not_the_evaluations_of_a_cache():
                     state) == ("allowed", "")
     assert classify(ACL + f"Using cached result: ffff is unauthorized to Put (ingress) on k", state) == (
         "denied", "unknown:put")
+
+
+MANAGER = "2026-12-22T06:37:33.901138Z TRACE net-0 ThreadId(03) zenoh_transport::unicast::manager: "
+
+
+def test_a_link_closed_at_the_pending_limit_is_refused_and_the_managers_other_lines_are_dropped():
+    state = LogState()
+    assert classify(MANAGER + "Closing link for preventing potential DoS: tcp/127.0.0.1:7447 => tcp/127.0.0.1:5442",
+                    state) == ("refused", "accept_pending_full")
+    for other in ("Accepting link... tcp/127.0.0.1:7447 => tcp/127.0.0.1:54424", "Will use Universal transport!",
+                  "TransportManagerUnicast::clear()"):
+        assert classify(MANAGER + other, state) == ("dropped", "")
