@@ -102,14 +102,20 @@ def _gone(pid: int) -> bool:
         return True
 
 
+def _comm(pid: int) -> str:
+    with open(f"/proc/{pid}/comm") as f:
+        return f.read().strip()
+
+
 def test_close_stops_processes_started_in_hosts():
     with Hosts() as h:
         polite = h.popen("robot", ["sleep", "60"])
         # Ignores SIGTERM, and so does its child, which popen never saw.
         stubborn = h.popen("ops", ["sh", "-c", "trap '' TERM; sleep 60 & echo $!; wait"], stdout=subprocess.PIPE, text=True)
         orphan = int(stubborn.stdout.readline())
-        with open(f"/proc/{polite.pid}/comm") as f:
-            assert f.read().strip() == "sleep"  # ip netns exec execs: the Popen is the process itself
+        # ip netns exec execs: the Popen becomes the process itself (``ip`` until it has entered
+        # the namespace and exec'd, which took longer than reading the shell's line in one CI run)
+        wait_for(lambda: _comm(polite.pid) == "sleep", 5, "ip netns exec replaced by sleep in the same pid")
         h.close(timeout=0.5)
     assert polite.returncode == -signal.SIGTERM
     assert stubborn.returncode == -signal.SIGKILL
