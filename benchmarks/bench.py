@@ -94,6 +94,12 @@ def run_benchmarks(quick: bool = False, progress=print, pin_core: bool = True) -
     ctl_pd = ClarkeController(np.array([[10.0, 1.0], [-1.0, 10.0]]), 0.2, 0.01, k_d=0.01, segments=S)
     per = _best(lambda: [ctl_pd.step(d, v, a, m) for _ in range(steps)], max(3, repeat // 4)) / steps
     report("control step, PD with 2x2 gains, 4 segments", per * 1e6, "us", 20.0, better="lower")
+    from .bench_components import plugin_overhead
+
+    figures = plugin_overhead(steps=20_000, repeat=max(3, repeat // 4))
+    report("control step of one segment, direct step_one", figures["direct"], "us")
+    report("  same, as a component in the controller service", figures["service"], "us")
+    report("  plugin path overhead per step", figures["overhead_us"], "us", 2.0, better="lower")
 
     robot = paper_demo(4)
     motion = plan_demo_motion(robot, 0)

@@ -59,6 +59,14 @@ class Desired(NamedTuple):
     acceleration: tuple[float, float]
 
 
+_new_tuple = tuple.__new__
+
+
+def desired(position, velocity, acceleration) -> Desired:
+    """:class:`Desired` of the three ``(re, im)``, without the named tuple's Python-level ``__new__`` (the hosts' hot path)."""
+    return _new_tuple(Desired, (position, velocity, acceleration))
+
+
 @dataclass(frozen=True, eq=False)
 class ControllerContext:
     """What a controller of one segment may know, fixed at construction. Units in the names.
@@ -139,7 +147,7 @@ class PController:
 
     def step(self, desired: Desired, measured, t: float) -> tuple[float, float]:
         """The command ``(re, im)`` [m] (``t`` is not used)."""
-        return self._one(desired[0], desired[1], desired[2], measured)
+        return self._one(*desired, measured)
 
 
 class PDController(PController):
@@ -311,6 +319,9 @@ class HostedController:
     component: Any
     context: ControllerContext
 
+    def __post_init__(self):
+        object.__setattr__(self, "step", self.component.step)   # bound once: the hot path's lookup
+
 
 def build_controllers(robot, segments=None, sample_time_s: float | None = None,
                       override: str | None = None) -> dict[int, HostedController]:
@@ -350,9 +361,13 @@ def step_command(hosted: HostedController, desired: Desired, measured, t: float)
     controller service contains it (no command, the segment holds).
     """
     try:
-        result = hosted.component.step(desired, measured, t)
+        result = hosted.step(desired, measured, t)
     except Exception as exc:  # noqa: BLE001 -- whatever a component raises is contained by its host
         raise ComponentError("raised", _where(hosted) + f"raised {type(exc).__name__}: {_one_line(exc)}") from exc
+    if type(result) is tuple and len(result) == 2:     # the common case, checked with the least work
+        re, im = result
+        if isinstance(re, float) and isinstance(im, float) and re - re == 0.0 and im - im == 0.0:   # finite
+            return result
     try:
         re, im = result
         if isinstance(re, (bool, str, bytes)) or isinstance(im, (bool, str, bytes)):

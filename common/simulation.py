@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .actuator import PT1Actuators
-from .components import Desired, build_controllers, step_command
+from .components import build_controllers, desired, step_command
 from .errors import ValidationError
 from .robot import RobotConfig
 from .sampler import sample_clarke
@@ -149,4 +149,4 @@ def controller_commands(hosted, position, velocity, acceleration, measured, t: f
     ``t`` the step time [s]; each segment's component gets its row as ``(re, im)`` floats.
     """
     p, v, a, m = position.tolist(), velocity.tolist(), acceleration.tolist(), measured.tolist()
-    return [step_command(h, Desired(p[s], v[s], a[s]), m[s], t) for s, h in enumerate(hosted)]
+    return [step_command(h, desired(p[s], v[s], a[s]), m[s], t) for s, h in enumerate(hosted)]

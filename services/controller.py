@@ -41,7 +41,7 @@ import threading
 import time
 
 from common import keys
-from common.components import Desired, HostedController, build_controllers, step_command
+from common.components import Desired, HostedController, build_controllers, desired as make_desired, step_command
 from common.config import Settings
 from common.control import DelayCompensator
 from common.errors import ComponentError
@@ -50,6 +50,7 @@ from common.robot import RobotConfig
 from .runtime import Service
 
 ZERO = (0.0, 0.0)
+_clock = time.perf_counter
 
 
 class _Loop:
@@ -63,6 +64,7 @@ class _Loop:
         self.budget_s = settings.component_budget_for(robot)
         self.failed: dict[int, str | None] = {s: None for s in segments}   # the kind of the last step's failure
         self.clock = clock
+        self.latency = svc.stats.latency
         self.predictor = ({s: DelayCompensator(robot.plant.time_constant_s) for s in segments}
                           if settings.controller_delay_compensation == "predict" else None)
         self.out = {s: svc.publisher(keys.segment_key(robot.name, s, "command"), "command") for s in segments}
@@ -96,9 +98,9 @@ class _Loop:
             self.stale_desired[s] = desired[s].stamp_age_s(now) > self.settings.desired_timeout_s
             if self.stale_desired[s]:
                 svc.stats.count("events", "desired_stale_hold")
-                want = Desired(d["position"], ZERO, ZERO)
+                want = make_desired(d["position"], ZERO, ZERO)
             else:
-                want = Desired(d["position"], d["velocity"], d["acceleration"])
+                want = make_desired(d["position"], d["velocity"], d["acceleration"])
             u = self.step(s, want, measured_pos, now_s, restart or self.failed[s] is not None)
             if u is None:
                 return                      # no command: the segment holds
@@ -111,7 +113,7 @@ class _Loop:
         """Segment ``s``'s component at ``t`` [s] (after its ``reset()`` if ``reset``), contained: the
         command, or None when the step failed or overran the budget (counted, logged, in the status)."""
         hosted = self.hosted[s]
-        t0 = time.perf_counter()
+        t0 = _clock()
         try:
             if reset:
                 try:
@@ -119,18 +121,19 @@ class _Loop:
                 except Exception as exc:  # noqa: BLE001 -- contained like a failing step
                     raise ComponentError("raised", f"segment {s}: controller {hosted.name!r} reset() raised "
                                                    f"{type(exc).__name__}: {exc}") from exc
-                t0 = time.perf_counter()
+                t0 = _clock()
             u = step_command(hosted, desired, measured, t)
         except ComponentError as exc:
-            took = time.perf_counter() - t0
-            self.svc.stats.latency(self.latency_key[s], took)
+            took = _clock() - t0
+            self.latency(self.latency_key[s], took)
             return self._failed(s, exc.kind, exc.detail)
-        took = time.perf_counter() - t0
-        self.svc.stats.latency(self.latency_key[s], took)
+        took = _clock() - t0
+        self.latency(self.latency_key[s], took)
         if took > self.budget_s:
             return self._failed(s, "too_slow", f"segment {s}: controller {hosted.name!r} took {took * 1e3:.3g} ms, "
                                                f"over its budget of {self.budget_s * 1e3:.3g} ms")
-        self.failed[s] = None
+        if self.failed[s] is not None:
+            self.failed[s] = None
         return u
 
     def _failed(self, s: int, kind: str, detail: str) -> None:
