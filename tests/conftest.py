@@ -41,3 +41,54 @@ def _netns_requirements(request):
         if os.environ.get("CLARKE_REQUIRE_NETNS") == "1":
             pytest.fail(f"CLARKE_REQUIRE_NETNS=1 but this {problem}", pytrace=False)
         pytest.skip(problem)
+
+
+# ---- layer tags for bin/test's summary (on only with CLARKE_TEST_LAYERS=1) --------------------
+# Here rather than in a plugin object of bin/test's, because with pytest-xdist (bin/test --quick)
+# the workers collect and run the tests, and they load conftest.py but not such an object.
+LAYER_MARKERS = ("vcan", "netns", "docker", "integration")
+
+
+def _layer(item) -> str:
+    """The first of :data:`LAYER_MARKERS` that ``item`` has, else its folder under tests/."""
+    names = {m.name for m in item.iter_markers()}
+    layer = next((m for m in LAYER_MARKERS if m in names), None)
+    if layer is None:
+        parts = item.nodeid.split("::")[0].split("/")
+        layer = parts[1] if len(parts) > 2 and parts[0] == "tests" else "other"
+    return layer
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_collection_modifyitems(items):
+    """Each test carries its layer as a JUnit property (bin/test reads it for the summary)."""
+    import os
+
+    if os.environ.get("CLARKE_TEST_LAYERS") != "1":
+        return
+    for item in items:
+        item.user_properties.append(("layer", _layer(item)))
+
+
+def pytest_deselected(items):
+    """What a marker selection left out, per layer, added to the file CLARKE_TEST_LEFT_OUT names.
+
+    With pytest-xdist every worker collects the same tests: only the first worker counts.
+    """
+    import collections
+    import json
+    import os
+
+    path = os.environ.get("CLARKE_TEST_LEFT_OUT")
+    if not path or os.environ.get("PYTEST_XDIST_WORKER", "gw0") != "gw0":
+        return
+    left = collections.Counter(
+        "timing" if item.get_closest_marker("timing") else _layer(item) for item in items
+    )
+    try:
+        with open(path) as f:
+            left.update(json.load(f))
+    except (OSError, ValueError):
+        pass
+    with open(path, "w") as f:
+        json.dump(left, f)

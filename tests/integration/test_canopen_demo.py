@@ -17,7 +17,7 @@ from robot_bridge.tools.canopen_log import pdo_values, read_log, summary
 
 from zenoh_harness import ROOT
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.timing]
 ROBOT = paper_demo()
 FW = ROBOT.framework
 DRIVES = {d.node_id: d for d in robot_drives(ROBOT)}

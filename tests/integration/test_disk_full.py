@@ -39,7 +39,7 @@ from recordings.recording import read_recording
 
 from zenoh_harness import ROOT, wait_for
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.timing]
 ROBOT = paper_demo()
 SERVICES = ("recorder", "bridge", "controller", "trajectory", "planner")
 GOTO = ("goto", "--clarke", "0", "0.01", "0.004", "--bend", "1", "1.2", "2.0", "--arc", "2", "10.0", "-1.0",

@@ -26,7 +26,7 @@ from common import keys
 
 from zenoh_harness import ROOT, wait_for
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.timing]
 OTHERS = (1, 2, 3)
 FLOOD_RATE_HZ = 13_000
 

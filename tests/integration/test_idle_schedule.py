@@ -27,7 +27,7 @@ from simulators.actuator_service import EMBEDDED_FEEDBACK_SAMPLES
 
 from zenoh_harness import wait_for
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.timing]
 IDLE_S = 30.0
 SETTINGS = Settings()
 HEARTBEAT_S = SETTINGS.heartbeat_period_s
