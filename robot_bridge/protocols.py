@@ -3,7 +3,8 @@
 Each protocol is a subpackage of :mod:`robot_bridge` whose ``bridge`` module has
 ``main(robot, settings, embed=None) -> int``: it opens the bus, builds its subclass of
 :class:`robot_bridge.bridge.Bridge` (the hardware side: :meth:`~robot_bridge.bridge.Bridge.write_targets`,
-:meth:`~robot_bridge.bridge.Bridge.on_frame`) and runs it until stopped. Adding a protocol
+:meth:`~robot_bridge.bridge.Bridge.on_frame`) and runs it until stopped through :func:`serve`,
+the run every protocol shares. Adding a protocol
 (Dynamixel next) is a new folder plus one line in :data:`PROTOCOLS` (and its name among the
 choices of ``bus_protocol`` in :mod:`common.config`; a unit test keeps the two equal).
 
@@ -60,3 +61,41 @@ def protocol_module(name: str):
 def main(robot: RobotConfig, settings: Settings, embed: Embed | None = None) -> int:
     """Run the bridge of ``settings.bus_protocol`` until stopped; ``embed``: see the module docstring."""
     return protocol_module(settings.bus_protocol).main(robot, settings, embed)
+
+
+def serve(svc: Service, bus, embed: Embed | None, make_bridge, start) -> int:
+    """The run every protocol's ``main`` shares, once its service and bus are open; the exit code.
+
+    In order: the bus log (``bus_log``), the embedded simulator (``embed``), the bridge
+    (``make_bridge(bus)``) and its receive thread, the protocol's own start-up (``start(bridge)``
+    returns the start-up log line, or None when start-up failed, which it has logged: exit 1),
+    then the segments' commands, liveliness and the send loop until ``svc.stop``. However it ends,
+    the threads are joined and the bus and then the simulator are closed.
+    """
+    threads, embedded = [], None
+    try:
+        if svc.settings.bus_log:
+            bus.log_to(svc.settings.bus_log, svc.stats, svc.make_realtime)
+        embedded = embed(svc) if embed is not None else None
+        if embedded is not None:
+            threads += embedded.threads
+        bridge = make_bridge(bus)
+        threads.append(threading.Thread(target=bridge.rx_loop, name="bridge-rx", daemon=True))
+        for th in threads:
+            th.start()
+        started = start(bridge)
+        if started is None:
+            return 1
+        svc.subscribe_segments("command", bridge.segments, on_message=bridge.on_command)
+        svc.declare_alive()
+        svc.log.info("bridge: %s%s", started, f", {embedded.what} in-process" if embedded else "")
+        svc.make_realtime()
+        bridge.run(svc.stop)
+    finally:
+        svc.stop.set()
+        for th in threads:
+            th.join(timeout=1.0)
+        bus.close()
+        if embedded is not None:
+            embedded.close()
+    return 0

@@ -36,7 +36,7 @@ from services.runtime import Service
 from ..bridge import Bridge
 from ..bus import CanBus, open_bus
 from ..can_frame import Frame
-from ..protocols import Embed
+from ..protocols import Embed, serve
 from .master import CanopenMaster, StartupError
 
 
@@ -171,38 +171,18 @@ def main(robot: RobotConfig, settings: Settings, embed: Embed | None = None) -> 
     if settings.log_level.upper() != "DEBUG":   # canopen logs every SDO and PDO mapping step at INFO
         logging.getLogger("canopen").setLevel(logging.WARNING)
     with Service("bridge", robot, settings, segments) as svc:
-        bus = open_bus(settings.can_interface, settings.can_channel)
-        threads, embedded = [], None
-        try:
-            if settings.bus_log:
-                bus.log_to(settings.bus_log, svc.stats, svc.make_realtime)
-            embedded = embed(svc) if embed is not None else None
-            if embedded is not None:
-                threads += embedded.threads
-            bridge = CanopenBridge(svc, robot, settings, segments, bus)
-            threads.append(threading.Thread(target=bridge.rx_loop, name="bridge-rx", daemon=True))
-            for th in threads:
-                th.start()
+
+        def start(bridge: CanopenBridge) -> str | None:
             try:
                 took = bridge.master.start(settings.canopen_startup_timeout_s, settings.canopen_startup_timeout_s)
             except StartupError as exc:
                 svc.log.error("bridge: %s", exc)
-                return 1
+                return None
             svc.stats.detail.update(canopen_startup_s=round(took, 3), canopen=bridge.master.detail())
             bridge.forget_startup_heartbeats()
-            svc.subscribe_segments("command", segments, on_message=bridge.on_command)
             serve_reset(svc, robot, bridge)
-            svc.declare_alive()
-            svc.log.info("bridge: CANopen on %s bus %s, %d drives in operation enabled after %.2f s%s",
-                         settings.can_interface, settings.can_channel, len(bridge.drives), took,
-                         f", {embedded.what} in-process" if embedded else "")
-            svc.make_realtime()
-            bridge.run(svc.stop)
-        finally:
-            svc.stop.set()
-            for th in threads:
-                th.join(timeout=1.0)
-            bus.close()
-            if embedded is not None:
-                embedded.close()
-    return 0
+            return (f"CANopen on {settings.can_interface} bus {settings.can_channel}, "
+                    f"{len(bridge.drives)} drives in operation enabled after {took:.2f} s")
+
+        bus = open_bus(settings.can_interface, settings.can_channel)
+        return serve(svc, bus, embed, lambda bus: CanopenBridge(svc, robot, settings, segments, bus), start)

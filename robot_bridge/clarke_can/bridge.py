@@ -15,7 +15,6 @@ The kernel's acceptance filter passes only this robot's feedback and heartbeats.
 
 from __future__ import annotations
 
-import threading
 import time
 
 import numpy as np
@@ -28,7 +27,7 @@ from services.runtime import Service
 from ..bridge import Bridge
 from ..bus import BusError, CanBus, open_bus
 from ..can_frame import Frame
-from ..protocols import Embed
+from ..protocols import Embed, serve
 from .can_ids import Kind, acceptance_filter, parse_id
 from .e2e import ACCEPTED, AliveCounters, E2EChecker
 from .frames import CommandPacker, accepted_feedback_position_m, decode
@@ -127,29 +126,6 @@ def main(robot: RobotConfig, settings: Settings, embed: Embed | None = None) -> 
     with Service("bridge", robot, settings, segments) as svc:
         bus = open_bus(settings.can_interface, settings.can_channel, fd=settings.can_fd,
                        filters=acceptance_filter((Kind.FEEDBACK, Kind.HEARTBEAT), settings.robot_id))
-        threads = []
-        embedded = None
-        try:
-            if settings.bus_log:
-                bus.log_to(settings.bus_log, svc.stats, svc.make_realtime)
-            embedded = embed(svc) if embed is not None else None
-            if embedded is not None:
-                threads += embedded.threads
-            bridge = ClarkeBridge(svc, robot, settings, segments, bus)
-            svc.subscribe_segments("command", segments, on_message=bridge.on_command)
-            threads.append(threading.Thread(target=bridge.rx_loop, name="bridge-rx", daemon=True))
-            for th in threads:
-                th.start()
-            svc.declare_alive()
-            svc.log.info("bridge: %s bus %s, segments %s%s", settings.can_interface, settings.can_channel, segments,
-                         f", {embedded.what} in-process" if embedded else "")
-            svc.make_realtime()
-            bridge.run(svc.stop)
-        finally:
-            svc.stop.set()
-            for th in threads:
-                th.join(timeout=1.0)
-            bus.close()
-            if embedded is not None:
-                embedded.close()
-    return 0
+        started = f"{settings.can_interface} bus {settings.can_channel}, segments {segments}"
+        return serve(svc, bus, embed, lambda bus: ClarkeBridge(svc, robot, settings, segments, bus),
+                     lambda bridge: started)
