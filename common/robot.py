@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from numbers import Integral
 from dataclasses import asdict, dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -95,6 +96,26 @@ class RobotConfig:
         while len(segs) < count:
             segs.append(replace(self.segments[-1], index=len(segs)))
         return replace(self, segments=tuple(segs))
+
+    def node(self, pair, name: str) -> tuple[int, int]:
+        """``pair``, ``[segment, joint]`` of integers, as a node ``(s, j)`` of this robot, or a
+        ValidationError naming ``name`` (the field of a request it came in)."""
+        if (not isinstance(pair, (list, tuple)) or len(pair) != 2
+                or not all(isinstance(x, Integral) and not isinstance(x, bool) for x in pair)):
+            raise ValidationError(f"{name} must be a list of [segment, joint] pairs, got {pair!r:.80} in it")
+        s, j = int(pair[0]), int(pair[1])
+        if not (0 <= s < len(self.segments) and 0 <= j < self.segments[s].n):
+            raise ValidationError(f"{name}: no node segment {s} joint {j} in robot {self.name!r} "
+                                  f"({len(self.segments)} segments)")
+        return s, j
+
+    def nodes(self, value, name: str) -> set[tuple[int, int]]:
+        """``value``, a list of ``[segment, joint]`` pairs or None (none), as a set of :meth:`node`."""
+        if value is None:
+            return set()
+        if not isinstance(value, (list, tuple)):
+            raise ValidationError(f"{name} must be a list of [segment, joint] pairs, got {value!r:.80}")
+        return {self.node(pair, name) for pair in value}
 
     @property
     def layouts(self) -> list[JointLayout]:

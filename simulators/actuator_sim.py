@@ -41,12 +41,13 @@ import logging
 import math
 import threading
 import time
-from numbers import Integral, Real
+from numbers import Real
 from typing import Callable
 
 import numpy as np
 
 from common.actuator import PT1Actuators
+from common import config
 from common.config import Settings
 from common.errors import ValidationError
 from common.robot import RobotConfig
@@ -67,17 +68,11 @@ _EPS_S = 1e-9
 
 
 def parse_nodes(spec: str) -> set[tuple[int, int]]:
-    """``"1:3,2:0"`` -> ``{(1, 3), (2, 0)}``; raises ValidationError naming ``sim_silence``."""
-    out = set()
-    for part in filter(None, (p.strip() for p in str(spec).split(","))):
-        seg, sep, joint = part.partition(":")
-        try:
-            out.add((int(seg), int(joint)))
-        except ValueError:
-            raise ValidationError(f"sim_silence must be 'segment:joint,...', got {spec!r}") from None
-        if not sep:
-            raise ValidationError(f"sim_silence must be 'segment:joint,...', got {spec!r}")
-    return out
+    """``"1:3,2:0"`` -> ``{(1, 3), (2, 0)}`` (:func:`common.config.parse_nodes`); raises ValidationError naming ``sim_silence``."""
+    try:
+        return config.parse_nodes(spec)
+    except ValueError:
+        raise ValidationError(f"sim_silence must be 'segment:joint,...', got {spec!r}") from None
 
 
 class _Due:
@@ -175,8 +170,8 @@ class SimulatedActuators:
 
     def _set_faults(self, silence=None, unsilence=None, drop_prob=None, corrupt_prob=None, delay_s=None,
                     prefix: str = "") -> dict:
-        add = self._nodes(prefix + "silence", silence)
-        remove = self._nodes(prefix + "unsilence", unsilence)
+        add = self.robot.nodes(silence, prefix + "silence")
+        remove = self.robot.nodes(unsilence, prefix + "unsilence")
         drop = _number(prefix + "drop_prob", drop_prob, 1.0)
         corrupt = _number(prefix + "corrupt_prob", corrupt_prob, 1.0)
         delay = _number(prefix + "delay_s", delay_s, MAX_DELAY_S)
@@ -193,24 +188,6 @@ class SimulatedActuators:
     def _faults(self) -> dict:
         return {"silenced": [list(node) for node in sorted(self.silenced)], "drop_prob": self.drop_prob,
                 "corrupt_prob": self.corrupt_prob, "delay_s": self.delay_s}
-
-    def _nodes(self, name: str, value) -> set[tuple[int, int]]:
-        """``value`` as a set of (segment, joint) nodes of the robot, or ValidationError naming ``name``."""
-        if value is None:
-            return set()
-        if not isinstance(value, (list, tuple)):
-            raise ValidationError(f"{name} must be a list of [segment, joint] pairs, got {value!r:.80}")
-        out = set()
-        for pair in value:
-            if (not isinstance(pair, (list, tuple)) or len(pair) != 2
-                    or not all(isinstance(x, Integral) and not isinstance(x, bool) for x in pair)):
-                raise ValidationError(f"{name} must be a list of [segment, joint] pairs, got {pair!r:.80} in it")
-            s, j = int(pair[0]), int(pair[1])
-            if not (0 <= s < len(self.robot.segments) and 0 <= j < self.robot.segments[s].n):
-                raise ValidationError(f"{name}: no node segment {s} joint {j} in robot {self.robot.name!r} "
-                                      f"({len(self.robot.segments)} segments)")
-            out.add((s, j))
-        return out
 
     # ------------------------------------------------------------ stats
     def snapshot(self) -> dict:

@@ -73,7 +73,7 @@ class _FaultInjection:
         unknown = sorted(map(str, set(fields) - set(FAULT_FIELDS)))
         if unknown:
             raise ValidationError(f"unknown fault field(s) {unknown}; known: {list(FAULT_FIELDS)}")
-        lists = {name: self._nodes(name, fields.get(name)) for name in FAULT_FIELDS if name != "sdo_abort"}
+        lists = {name: self.robot.nodes(fields.get(name), name) for name in FAULT_FIELDS if name != "sdo_abort"}
         both = lists["heartbeat_stop"] & lists["heartbeat_resume"]
         if both:
             raise ValidationError(f"heartbeat_resume: {sorted(both)} also in heartbeat_stop")
@@ -114,30 +114,12 @@ class _FaultInjection:
                                                          "abort_code": abort[2]},
                 "in_fault": [[d.joint.segment, d.joint.joint] for d in self.drives if d.state is State.FAULT]}
 
-    def _nodes(self, name: str, value) -> set[tuple[int, int]]:
-        """``value`` as a set of (segment, joint) nodes of the robot, or ValidationError naming ``name``."""
-        if value is None:
-            return set()
-        if not isinstance(value, (list, tuple)):
-            raise ValidationError(f"{name} must be a list of [segment, joint] pairs, got {value!r:.80}")
-        return {self._node(name, pair) for pair in value}
-
-    def _node(self, name: str, pair) -> tuple[int, int]:
-        if (not isinstance(pair, (list, tuple)) or len(pair) != 2
-                or not all(isinstance(x, Integral) and not isinstance(x, bool) for x in pair)):
-            raise ValidationError(f"{name} must be a list of [segment, joint] pairs, got {pair!r:.80} in it")
-        s, j = int(pair[0]), int(pair[1])
-        if not (0 <= s < len(self.robot.segments) and 0 <= j < self.robot.segments[s].n):
-            raise ValidationError(f"{name}: no node segment {s} joint {j} in robot {self.robot.name!r} "
-                                  f"({len(self.robot.segments)} segments)")
-        return s, j
-
     def _sdo_abort(self, value) -> tuple | None:
         if value is None:
             return None
         if not isinstance(value, dict) or set(value) != {"node", "index", "abort_code"}:
             raise ValidationError(f"sdo_abort must be None or a map with node, index, abort_code, got {value!r:.80}")
-        node = self._node("sdo_abort.node", value["node"])
+        node = self.robot.node(value["node"], "sdo_abort.node")
         for key, top in (("index", 0xFFFF), ("abort_code", 0xFFFFFFFF)):
             v = value[key]
             if isinstance(v, bool) or not isinstance(v, Integral) or not 0 < v <= top:
