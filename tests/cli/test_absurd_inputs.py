@@ -27,17 +27,14 @@ import json
 import os
 import re
 import resource
-import signal
 import socket
-import subprocess
-import sys
-import time
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+from clarke_process import clarke_env, run_clarke
 
 ROOT = Path(__file__).resolve().parents[2]
 CASE_TIMEOUT_S = 10.0   # a refused input exits in 1-3 s (demo and plot import more); longer is a hang
@@ -270,14 +267,6 @@ def _limit_memory() -> None:
     resource.setrlimit(resource.RLIMIT_AS, (MEMORY_LIMIT_BYTES, MEMORY_LIMIT_BYTES))
 
 
-def _kill_group(proc: subprocess.Popen) -> None:
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
-    proc.wait()
-
-
 def run_case(case: Case, tmp: Path, dead_port: int, timeout_s: float = CASE_TIMEOUT_S) -> dict:
     """Run one case in its own session (process group); returns returncode (None: still running), stderr, names."""
     folder = tmp / re.sub(r"[^A-Za-z0-9_.-]", "_", case.id)
@@ -289,22 +278,9 @@ def run_case(case: Case, tmp: Path, dead_port: int, timeout_s: float = CASE_TIME
         description = None if case.recording == "good" else DESCRIPTIONS[case.recording][0]
         fill["recording"] = _write_recording(folder / "recording.mcap", description)
     argv = [a.format(**fill) for a in case.argv]
-    env = {k: v for k, v in os.environ.items() if not k.startswith("CLARKE_")}
-    env.update(CLARKE_ZENOH_CONNECT=f"tcp/127.0.0.1:{dead_port}", PYTHONUNBUFFERED="1")
-    env.update({k: v.format(**fill) for k, v in case.env.items()})
-    t0 = time.monotonic()
-    proc = subprocess.Popen([sys.executable, "-m", "cli.main", *argv], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, errors="replace", start_new_session=True,
-                            preexec_fn=_limit_memory)
-    try:
-        out, err = proc.communicate(timeout=timeout_s)
-        code = proc.returncode
-    except subprocess.TimeoutExpired:
-        _kill_group(proc)
-        out, err = proc.communicate()
-        code = None
-    return {"returncode": code, "stdout": out, "stderr": err, "seconds": time.monotonic() - t0,
-            "names": [n.format(**fill) for n in case.names], "command": argv[0]}
+    env = clarke_env(dead_port, **{k: v.format(**fill) for k, v in case.env.items()})
+    result = run_clarke(argv, env, timeout_s, preexec_fn=_limit_memory)
+    return {**result, "names": [n.format(**fill) for n in case.names], "command": argv[0]}
 
 
 def outcome(r: dict) -> str:

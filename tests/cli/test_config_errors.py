@@ -15,11 +15,9 @@ from __future__ import annotations
 import copy
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
-import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +25,7 @@ from pathlib import Path
 import pytest
 
 from common.robot import paper_demo
+from clarke_process import clarke_env, run_clarke
 from zenoh_harness import free_port, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -210,14 +209,6 @@ def toml_text(data: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _kill_group(proc: subprocess.Popen) -> None:
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except ProcessLookupError:
-        pass
-    proc.wait()
-
-
 def run_case(case: Case, tmp: Path, values: dict, timeout_s: float = CASE_TIMEOUT_S) -> dict:
     """Run one case in its own session (process group); returns returncode (None: still running), stdout, stderr."""
     folder = tmp / case.id
@@ -231,21 +222,9 @@ def run_case(case: Case, tmp: Path, values: dict, timeout_s: float = CASE_TIMEOU
         path = folder / "robot.toml"
         path.write_text(toml_text(data))
         argv += ["--robot-file", str(path)]
-    env = {k: v for k, v in os.environ.items() if not k.startswith("CLARKE_")}
-    env.update(CLARKE_ZENOH_CONNECT=f"tcp/127.0.0.1:{values['dead_port']}", PYTHONUNBUFFERED="1")
-    env.update({k: v.format(**fill) for k, v in case.env.items()})
-    proc = subprocess.Popen([sys.executable, "-m", "cli.main", *argv], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
-    t0 = time.monotonic()
-    try:
-        out, err = proc.communicate(timeout=timeout_s)
-        code = proc.returncode
-    except subprocess.TimeoutExpired:
-        _kill_group(proc)
-        out, err = proc.communicate()
-        code = None
-    return {"returncode": code, "stdout": out, "stderr": err, "seconds": time.monotonic() - t0,
-            "names": [n.format(**fill) for n in case.names], "command": argv[0]}
+    env = clarke_env(values["dead_port"], **{k: v.format(**fill) for k, v in case.env.items()})
+    result = run_clarke(argv, env, timeout_s)
+    return {**result, "names": [n.format(**fill) for n in case.names], "command": argv[0]}
 
 
 def classify(result: dict) -> str:
