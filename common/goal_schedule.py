@@ -41,6 +41,9 @@ class SegmentMotion:
         self.segment, self.fw, self.epoch_ns = segment, robot.framework, epoch_ns
         self.motion = None
         self.hold: np.ndarray | None = None
+        #: The ``seq`` of the goal message the motion (or the hold at its end) follows; None
+        #: while the first measured position is held (the ``goal_seq`` of ``desired``, issue 21).
+        self.goal_seq: int | None = None
 
     def t(self, stamp_ns: int) -> float:
         """Seconds of ``stamp_ns`` since this segment's epoch."""
@@ -179,6 +182,7 @@ class GoalSchedule:
             self.retry_at[s] = stamp + self.retry_ns
             return
         self._drop(s)
+        motion.goal_seq = msg.get("seq")
         if msg.get("start_stamp", stamp) < stamp - self.period_ns:
             out.events.append("goal_started_late")
         if "duration" in msg and duration > msg["duration"] * (1 + 1e-6):

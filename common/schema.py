@@ -12,14 +12,18 @@ Kind-specific fields (vectors are ``[re, im]`` lists of floats, SI units):
 
 ============  ==========================================================================
 goal          ``position`` [m]; optional ``start_stamp`` (int ns) and ``duration`` (float s)
-desired       ``position`` [m], ``velocity`` [m/s], ``acceleration`` [m/s^2]
-command       ``position`` [m]
+desired       ``position`` [m], ``velocity`` [m/s], ``acceleration`` [m/s^2]; optional
+              ``goal_seq`` (int): the ``seq`` of the goal this state follows (absent before
+              the first goal, while the first measured position is held)
+command       ``position`` [m]; optional ``desired_seq`` and ``measured_seq`` (int): the
+              ``seq`` of the ``desired`` and ``measured`` messages it was computed from
 measured      ``position`` [m], ``joints`` (list of n floats) [m]
 joints        ``joints`` (n floats) [m]; optional ``velocity``, ``acceleration`` (n floats each)
               [m/s, m/s^2]: joint values of another robot design, on the ``external`` keys
 ============  ==========================================================================
 
-Receivers ignore fields they do not know, so later versions may add fields without breaking
+The optional ``*_seq`` fields make a recording traceable (issue 21): a command names its inputs,
+a desired state its goal. Receivers ignore fields they do not know, so later versions may add fields without breaking
 older readers; a change of meaning bumps ``v``.
 """
 
@@ -40,6 +44,8 @@ VECTOR_FIELDS = {
     "measured": ("position",),
     "joints": (),
 }
+#: Optional integer fields (>= 0) per kind: the traceability links of issue 21.
+SEQ_LINKS = {"desired": ("goal_seq",), "command": ("desired_seq", "measured_seq")}
 _MAX_INT = 2**63 - 1
 
 
@@ -66,6 +72,10 @@ def encode(kind: str, seq: int, stamp_ns: int, **fields: Any) -> bytes:
             msg["start_stamp"] = int(fields.pop("start_stamp"))
         if "duration" in fields:
             msg["duration"] = float(fields.pop("duration"))
+    for name in SEQ_LINKS.get(kind, ()):
+        value = fields.pop(name, None)
+        if value is not None:
+            msg[name] = int(value)
     if fields:
         raise SchemaError("field", f"unexpected field(s) for {kind}: {sorted(fields)}")
     return msgpack.packb(msg, use_bin_type=True)
@@ -156,6 +166,9 @@ def decode(kind: str, payload: bytes, joints: int | None = None) -> dict[str, An
         for name in ("velocity", "acceleration"):
             if name in msg:
                 out[name] = _float_list(msg, name, len(j))
+    for name in SEQ_LINKS.get(kind, ()):
+        if name in msg:
+            out[name] = _int_field(msg, name)
     if kind == "goal":
         if "start_stamp" in msg:
             out["start_stamp"] = _int_field(msg, "start_stamp")

@@ -14,6 +14,8 @@ that keep the robot safe when a neighbour fails:
 - ``measured`` older than ``measured_max_age_samples`` sample times (stamp to the moment it is
   used; default 3) is rejected as ``stale``: the loop never closes on an old position;
 - no ``desired`` yet: no command (the bridge holds);
+- every command names its inputs: ``desired_seq`` and ``measured_seq`` are the ``seq`` of the
+  ``desired`` and ``measured`` messages it was computed from (issue 21, docs/protocol.md);
 - ``desired`` whose stamp is older than ``desired_timeout_s`` when it is used: hold its
   position, without feed-forward of a velocity that is no longer being followed; counted
   ``desired_stale_hold`` and reported as ``holding:stale_desired:<segments>``;
@@ -104,7 +106,7 @@ class _Loop:
             u = self.step(s, want, measured_pos, now_s, restart or self.failed[s] is not None)
             if u is None:
                 return                      # no command: the segment holds
-            self.out[s].put(position=u)
+            self.out[s].put(position=u, desired_seq=d["seq"], measured_seq=msg["seq"])
             if self.predictor is not None:
                 self.predictor[s].record(now_s, u)
         svc.stats.latency("measured_to_command", (time.time_ns() - msg["stamp"]) * 1e-9)

@@ -59,14 +59,16 @@ def _goal_checker(motions: dict[int, SegmentMotion], settings: Settings):
     return check_goal
 
 
-def _publish_tick(svc: Service, tick: Tick, out: dict, stamp: int) -> None:
-    """Count the tick's events, write its log lines and publish its desired states."""
+def _publish_tick(svc: Service, tick: Tick, out: dict, stamp: int, motions: dict[int, SegmentMotion]) -> None:
+    """Count the tick's events, write its log lines and publish its desired states, each with the
+    ``goal_seq`` of the goal it follows (none before the first goal)."""
     for event in tick.events:
         svc.stats.count("events", event)
     for level, text in tick.log:
         getattr(svc.log, level)("%s", text)
     for s, (position, velocity, acceleration) in tick.desired.items():
-        out[s].put(stamp, position=position, velocity=velocity, acceleration=acceleration)
+        out[s].put(stamp, position=position, velocity=velocity, acceleration=acceleration,
+                   goal_seq=motions[s].goal_seq)
 
 
 def _state_server(svc: Service, robot: RobotConfig, out: dict):
@@ -125,7 +127,7 @@ def main(robot: RobotConfig, settings: Settings) -> int:
             measured_in.poll()
             while arrived:
                 goals.submit(*arrived.pop(0))              # the newest goal wins
-            _publish_tick(svc, goals.tick(stamp), out, stamp)
+            _publish_tick(svc, goals.tick(stamp), out, stamp, motions)
             _update_detail(svc, schedule, goals)
         svc.log.info("trajectory: stopped after %d cycles (%d late)", schedule.cycles, schedule.late)
     return 0

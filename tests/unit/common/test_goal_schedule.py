@@ -143,3 +143,21 @@ def test_a_goal_without_a_state_is_refused_no_state_once():
     tick = goals.tick(0)
     assert tick.events == ["goal_refused_no_state"] and "no measured position" in tick.log[0][1]
     assert goals.waiting == {} and goals.tick(P).events == [] and goals.tick(P).desired == {}
+
+
+def test_the_motion_names_the_goal_it_follows_from_its_start_until_the_next_goal_starts():
+    """goal_seq (issue 21): None while the seeded position is held; the started goal's seq during the
+    motion and in the hold at its end; a waiting goal does not change it before it starts."""
+    goals = _schedule()
+    goals.tick(0)
+    assert goals.motions[0].goal_seq is None
+    goals.submit(0, {"goal": np.array([0.001, 0.0]), "seq": 7})
+    goals.tick(P)
+    assert goals.motions[0].goal_seq == 7
+    goals.tick(1000 * P)                                   # long after the motion: holding its goal
+    assert goals.motions[0].motion is None and goals.motions[0].goal_seq == 7
+    goals.submit(0, {"goal": np.array([0.0, 0.0]), "seq": 8, "start_stamp": 1002 * P})
+    goals.tick(1001 * P)
+    assert goals.motions[0].goal_seq == 7                  # waiting, not started
+    goals.tick(1002 * P)
+    assert goals.motions[0].goal_seq == 8

@@ -244,3 +244,22 @@ def test_decode_of_truncated_valid_messages_raises_only_schema_error(data, kind)
     payload = encode(kind, 1, 2, **_valid_fields(kind))
     cut = data.draw(st.integers(0, len(payload) - 1))
     assert _reason(kind, payload[:cut]) == "decode"
+
+
+def test_the_traceability_links_are_optional_integers_and_round_trip():
+    """desired.goal_seq, command.desired_seq and command.measured_seq (issue 21): encoded when given,
+    absent otherwise, checked like seq when present; other kinds do not take them."""
+    cmd = decode("command", encode("command", 3, 4, position=[0.001, 0.0], desired_seq=10, measured_seq=11))
+    assert cmd["desired_seq"] == 10 and cmd["measured_seq"] == 11
+    assert set(decode("command", encode("command", 3, 4, position=[0.0, 0.0], desired_seq=None))) == \
+        {"v", "seq", "stamp", "position"}
+    want = decode("desired", encode("desired", 1, 2, position=[0, 0], velocity=[0, 0], acceleration=[0, 0],
+                                    goal_seq=5))
+    assert want["goal_seq"] == 5
+    for name, bad, reason in (("desired_seq", -1, "range"), ("measured_seq", 1.5, "type"),
+                              ("desired_seq", True, "type")):
+        with pytest.raises(SchemaError) as err:
+            decode("command", _pack(_raw("command", **{name: bad})))
+        assert err.value.reason == reason and name in str(err.value)
+    with pytest.raises(SchemaError):
+        encode("measured", 0, 0, position=[0, 0], joints=[0, 0, 0], desired_seq=1)

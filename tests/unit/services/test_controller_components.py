@@ -39,9 +39,11 @@ class _Inputs(dict):
 class _Publisher:
     def __init__(self):
         self.sent = []
+        self.links = []
 
-    def put(self, position):
+    def put(self, position, desired_seq, measured_seq):
         self.sent.append(tuple(position))
+        self.links.append((desired_seq, measured_seq))
 
 
 class _Service:
@@ -116,13 +118,15 @@ def test_the_service_loop_and_the_offline_loop_give_the_same_commands(controller
     for k in range(steps):
         clock.ns = int(t_ns[k])
         for s in range(len(robot.segments)):
-            svc.desired[s].latest = {"stamp": clock.ns, "position": pos[k, s].tolist(),
+            svc.desired[s].latest = {"seq": 1000 + k, "stamp": clock.ns, "position": pos[k, s].tolist(),
                                      "velocity": vel[k, s].tolist(), "acceleration": acc[k, s].tolist()}
-            loop.on_measured(s, {"stamp": clock.ns, "position": measured[k, s].tolist()}, clock.ns)
+            loop.on_measured(s, {"seq": k, "stamp": clock.ns, "position": measured[k, s].tolist()}, clock.ns)
     got = np.stack([np.array(svc.out[s].sent) for s in range(len(robot.segments))], axis=1)
     assert got.shape == expected.shape == (steps, 4, 2)
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
     assert svc.stats.events.get("component_error", 0) == 0
+    for s in range(len(robot.segments)):      # every command names the desired and measured it came from
+        assert svc.out[s].links == [(1000 + k, k) for k in range(steps)]
 
 
 class _Recorder:
@@ -155,9 +159,9 @@ def test_with_predict_the_component_is_handed_the_predicted_measurement(monkeypa
         for k in range(20):
             now = time.time_ns()
             m = (1e-3 + 1e-4 * k, -2e-4)
-            svc.desired[0].latest = {"stamp": now, "position": [2e-3, 0.0], "velocity": [0.0, 0.0],
+            svc.desired[0].latest = {"seq": k, "stamp": now, "position": [2e-3, 0.0], "velocity": [0.0, 0.0],
                                      "acceleration": [0.0, 0.0]}
-            loop.on_measured(0, {"stamp": now - 25_000_000, "position": list(m)}, now)
+            loop.on_measured(0, {"seq": k, "stamp": now - 25_000_000, "position": list(m)}, now)
             handed, t = _Recorder.seen[-1]
             if mode == "predict":
                 np.testing.assert_allclose(handed, reference.predict_one(m, (now - 25_000_000) * 1e-9, t), atol=1e-15)
@@ -179,9 +183,9 @@ def test_a_failing_component_gives_no_command_and_is_counted_and_reported(compon
     for k in range(10):
         now = time.time_ns()
         for s in range(4):
-            svc.desired[s].latest = {"stamp": now, "position": [1e-3, 0.0], "velocity": [0.0, 0.0],
+            svc.desired[s].latest = {"seq": k, "stamp": now, "position": [1e-3, 0.0], "velocity": [0.0, 0.0],
                                      "acceleration": [0.0, 0.0]}
-            loop.on_measured(s, {"stamp": now, "position": [0.0, 0.0]}, now)
+            loop.on_measured(s, {"seq": k, "stamp": now, "position": [0.0, 0.0]}, now)
     assert 1 not in svc.out or not svc.out[1].sent
     assert all(len(svc.out[s].sent) == 10 for s in (0, 2, 3))
     assert svc.stats.events["component_error"] == 10 and svc.stats.events[f"component_error:{kind}"] == 10
@@ -218,12 +222,12 @@ def test_a_component_that_recovers_leaves_the_status_and_is_reset_first():
         robot = _robot({"component": "flaky_mod:Flaky"})
         svc, loop = _loop(robot, Settings(controller_delay_compensation="none"), clock=time.time_ns)
         now = time.time_ns()
-        svc.desired[0].latest = {"stamp": now, "position": [1e-3, 0.0], "velocity": [0.0, 0.0],
+        svc.desired[0].latest = {"seq": 0, "stamp": now, "position": [1e-3, 0.0], "velocity": [0.0, 0.0],
                                  "acceleration": [0.0, 0.0]}
-        loop.on_measured(0, {"stamp": now, "position": [0.0, 0.0]}, now)
+        loop.on_measured(0, {"seq": 0, "stamp": now, "position": [0.0, 0.0]}, now)
         assert loop.component_errors() == {"flaky_mod:Flaky": [0]}
         assert not svc.out[0].sent
-        loop.on_measured(0, {"stamp": now + 1, "position": [0.0, 0.0]}, now)
+        loop.on_measured(0, {"seq": 1, "stamp": now + 1, "position": [0.0, 0.0]}, now)
         assert loop.component_errors() == {} and svc.out[0].sent == [(1e-3, 0.0)]
         assert Flaky.resets == 2    # at the start, and after the failed step
     finally:
