@@ -105,11 +105,14 @@ def cmd_run(args) -> int:
 
 def cmd_status(args) -> int:
     """``clarke status``: the live services per segment with their stats."""
+    from clarke.client import Robot
     from common.config import load_service_config
-    from services.status import collect_status, format_status
+    from common.security import role_of
+    from services.status import format_status
 
     settings, robot = load_service_config(_settings_cli(args))
-    report = collect_status(robot, settings, wait_s=args.wait)
+    with Robot(robot, settings, role=role_of("status"), watch=False) as client:
+        report = client.status(wait_s=args.wait)
     if args.json:
         _out(json.dumps(report, indent=2))
     else:
@@ -146,12 +149,16 @@ def _service_of(pid: int) -> str | None:
 
 def cmd_goto(args) -> int:
     """``clarke goto``: ask the planner for a synchronized motion to the given goals."""
+    from clarke.client import Robot
     from common.config import load_service_config
-    from services.goto import goto
+    from common.security import role_of
+    from services.goto import goals_from_args
 
     settings, robot = load_service_config(_settings_cli(args))
-    reply = goto(robot, settings, args.clarke or [], args.arc or [], args.bend or [], args.joints or [],
-                 timeout_s=args.timeout, project=args.project, say=lambda line: print(line, file=sys.stderr))
+    goals = goals_from_args(robot, args.clarke or [], args.arc or [], args.bend or [], args.joints or [],
+                            project=args.project, say=lambda line: print(line, file=sys.stderr))
+    with Robot(robot, settings, role=role_of("goto"), watch=False) as client:
+        reply = client.send_goals(goals, timeout_s=args.timeout, check=False)
     _out(json.dumps(reply, indent=2))
     return 0 if reply.get("ok") else 1
 

@@ -71,11 +71,13 @@ def unreachable_message(settings: Settings, waited_s: float) -> str:
             f"{waited_s:.1f} s; is `clarke run router` running there?")
 
 
-def collect_status(robot: RobotConfig, settings: Settings, wait_s: float | None = None) -> dict:
-    """Liveliness tokens plus one round of stats messages (``wait_s``, default 1.5 stats periods).
+def collect_status(robot: RobotConfig, settings: Settings, wait_s: float | None = None, session=None) -> dict:
+    """Liveliness tokens plus one round of stats messages (``wait_s`` [s], default 1.5 stats periods).
 
     Only the services of ``settings.segments`` are reported (with those that serve no segment
     of their own, the router and the recorder); ``by_segment`` lists only those segments.
+    ``session``: an open Zenoh session to look on (``clarke.Robot.status``, which ``clarke status``
+    uses); None opens one as the viewer for this look and closes it again.
 
     Raises
     ------
@@ -106,7 +108,10 @@ def collect_status(robot: RobotConfig, settings: Settings, wait_s: float | None 
         with lock:
             tokens[str(sample.key_expr)] = sample.kind == zenoh.SampleKind.PUT
 
-    with open_session(settings, "viewer", robot.name) as session:
+    own = session is None
+    if own:
+        session = open_session(settings, "viewer", robot.name)
+    try:
         # A liveliness subscriber with history sees the tokens already declared and those that
         # arrive while we wait (a plain get right after opening can miss routes still forming).
         live_sub = session.liveliness().declare_subscriber(keys.liveliness_pattern(robot.name), on_token,
@@ -121,6 +126,9 @@ def collect_status(robot: RobotConfig, settings: Settings, wait_s: float | None 
         finally:
             sub.undeclare()
             live_sub.undeclare()
+    finally:
+        if own:
+            session.close()
     if not connected and not any(tokens.values()):
         raise Unreachable(unreachable_message(settings, time.monotonic() - t0))
     return build_report(robot, settings, tokens, stats, rejected)

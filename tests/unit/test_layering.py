@@ -8,6 +8,7 @@ arrows between packages (:data:`ALLOWED`, drawn in docs/architecture.md):
 - ``services`` import ``common`` only: no simulator, nothing that runs or examines the system
   (``recordings`` imports the MCAP writer of ``services``, never the other way round);
 - the bridge imports no simulator and no orchestration;
+- ``clarke`` (the Python client) uses the settings of ``common`` and the sessions of ``services``;
 - simulators may speak the bridge's protocols; orchestration and benchmarks wire everything;
   ``cli`` may import anything;
 - nothing imports the examples.
@@ -32,11 +33,13 @@ ALLOWED: dict[str, set[str]] = {
     "recordings": {"common", "services"},
     "certificates": {"common"},
     "testbed": {"common"},
-    "orchestration": {"common", "services", "robot_bridge", "simulators", "recordings", "certificates", "testbed"},
+    "clarke": {"common", "services"},
+    "orchestration": {"common", "services", "robot_bridge", "simulators", "recordings", "certificates", "testbed",
+                      "clarke"},
     "benchmarks": {"common", "services", "robot_bridge", "simulators", "recordings", "certificates", "testbed",
-                   "orchestration"},
+                   "orchestration", "clarke"},
     "cli": {"common", "services", "robot_bridge", "simulators", "recordings", "certificates", "testbed",
-            "orchestration", "benchmarks"},
+            "orchestration", "benchmarks", "clarke"},
 }
 #: Packages that run or examine the system: services never import them.
 ABOVE_SERVICES = {"orchestration", "recordings", "benchmarks", "testbed", "certificates"}
