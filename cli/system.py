@@ -12,7 +12,7 @@ def cmd_simulate(args) -> int:
 
     summary = run_simulation(args.out, seed=args.seed, segment_count=args.segment_count, mode=args.mode,
                              robot_file=args.robot_file, settle_s=args.settle, progress=_out,
-                             controller=args.controller)
+                             controller=args.controller, feedback_delay_s=args.feedback_delay_s)
     o = summary["overall"]
     if not o["all_within_limits"]:
         _out("FAILED: a segment exceeded v_max or a_max (see summary.json)")
@@ -52,6 +52,9 @@ def add_commands(sub) -> None:
     _deprecated_alias(s, "--robot", "robot_file", "--robot-file", metavar="FILE",
                       later="--robot will name the robot, as in run, status and goto")
     s.add_argument("--settle", type=float, default=2.0, help="seconds simulated after the motion ends")
+    s.add_argument("--feedback-delay-s", dest="feedback_delay_s", type=float, default=0.0, metavar="S",
+                   help="the measurements reach the controller S seconds late, rounded to samples "
+                        "(default 0; live: the setting sim_delay_s)")
     _controller_option(s)
     s.set_defaults(func=cmd_simulate)
 

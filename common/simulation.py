@@ -8,6 +8,11 @@ Timing of one sample k (period :math:`T_s`): the sensors report :math:`y_k + w_k
 turns that into measured Clarke coordinates; the controller combines them with the desired
 state at :math:`t_k` into a command, which the decoder maps to joint targets held by the
 actuators over :math:`[t_k, t_{k+1})`. The open loop sends the desired position as the command.
+With ``feedback_delay_s`` > 0 the controller gets, at step k, the sensor reading of step
+:math:`k - d`, :math:`d = \\mathrm{round}(\\tau/T_s)` (a queue of readings; before the first d
+steps the first reading, held), as a networked loop with a late feedback path does; that
+delayed reading is what the result records as measured (live, the bridge stamps a delayed
+feedback frame with its arrival), and ``true_joints`` stays the plant at step k.
 The controller of each segment is the component the robot file names (:mod:`common.components`),
 called once per segment and step through :func:`common.components.step_command`, exactly as
 the controller service calls it; a step that fails ends the run with its
@@ -18,6 +23,7 @@ the decoders into one block-diagonal matrix, so one step costs a few small matri
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass
 
@@ -91,13 +97,32 @@ def _block(matrices) -> np.ndarray:
     return out
 
 
+#: The longest offline feedback delay [s] (as the simulated actuators' ``sim_delay_s``).
+MAX_FEEDBACK_DELAY_S = 1.0
+
+
+def feedback_delay_samples(feedback_delay_s: float, sample_time_s: float) -> int:
+    """The samples :math:`d = \\mathrm{round}(\\tau/T_s)` of a feedback delay ``feedback_delay_s`` [s]
+    at ``sample_time_s`` [s]; raises ValidationError unless it is a finite number in
+    [0, :data:`MAX_FEEDBACK_DELAY_S`]."""
+    if isinstance(feedback_delay_s, bool) or not isinstance(feedback_delay_s, (int, float)) or not (
+            math.isfinite(feedback_delay_s) and 0.0 <= feedback_delay_s <= MAX_FEEDBACK_DELAY_S):
+        raise ValidationError(f"feedback_delay_s must be a finite number of seconds in "
+                              f"[0, {MAX_FEEDBACK_DELAY_S:g}], got {feedback_delay_s!r}")
+    return int(round(feedback_delay_s / sample_time_s))
+
+
 def simulate(robot: RobotConfig, motion: Motion, seed: int, closed_loop: bool = True,
-             settle_s: float = 2.0, controller: str | None = None) -> SimulationResult:
+             settle_s: float = 2.0, controller: str | None = None,
+             feedback_delay_s: float = 0.0) -> SimulationResult:
     """Run the sampled loop from the start configuration until ``settle_s`` after the motion ends.
 
     The noise generator is seeded from ``seed`` independently of the planner, so the open and
     the closed loop of one seed see the same noise sequence; the result is deterministic.
     ``controller``: every segment's component (``--controller``), over the robot file's.
+    ``feedback_delay_s`` [s]: the measurement reaches the controller that late, rounded to
+    whole samples (:func:`feedback_delay_samples`; module docstring); 0, the default, is the
+    loop without delay.
     """
     import time
 
@@ -125,9 +150,11 @@ def simulate(robot: RobotConfig, motion: Motion, seed: int, closed_loop: bool = 
     true_j = np.empty((steps, N))
     meas_c = np.empty((steps, S, 2))
     command = np.empty((steps, S, 2))
+    readings = collections.deque(maxlen=feedback_delay_samples(feedback_delay_s, ts) + 1)   # [k-d, ..., k]
     for k in range(steps):
         true_j[k] = actuators.position_m
-        m = actuators.measure()
+        readings.append(actuators.measure())
+        m = readings[0]
         meas_j[k] = m
         mc = (m @ enc_t).reshape(S, 2)
         meas_c[k] = mc

@@ -18,7 +18,7 @@ from pathlib import Path
 from common.components import build_controllers
 from common.limits import check_duration, check_seed, check_simulated_samples
 from common.robot import RobotConfig, load_robot
-from common.simulation import Motion, plan_demo_motion, simulate
+from common.simulation import Motion, feedback_delay_samples, plan_demo_motion, simulate
 from recordings.figures_optional import FiguresUnavailable, skipped_line
 from recordings.foxglove_export import export_beside
 from recordings.recording import read_recording, write_simulation
@@ -56,7 +56,8 @@ def draw_or_skip(closed, out_dir: Path, open_loop=None, progress=lambda line: No
 
 def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None = None, mode: str | None = None,
                    robot_file: str | Path | None = None, settle_s: float = 2.0,
-                   progress=lambda line: None, controller: str | None = None) -> dict:
+                   progress=lambda line: None, controller: str | None = None,
+                   feedback_delay_s: float = 0.0) -> dict:
     """Simulate, record, plot (without matplotlib: skipped, one progress line) and summarize; returns the summary dict.
 
     ``robot_file`` None: ``CLARKE_ROBOT_FILE``, else the paper robot (as every command takes it).
@@ -66,10 +67,13 @@ def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None
     written (:mod:`common.limits`): the seed, the settle time [s], the robot file, and the
     run's samples x segments, and every segment's controller (``controller``: the component of
     every segment, a name or ``module:Class``, over the robot file's; :mod:`common.components`).
+    ``feedback_delay_s`` [s]: the closed loop's measurements reach the controller that late
+    (:func:`common.simulation.simulate`; recorded in the run info); default none.
     """
     check_seed("seed", seed)
     settle_s = check_duration("settle_s", settle_s)
     robot = load_robot(robot_file or os.environ.get("CLARKE_ROBOT_FILE") or None)
+    delay_samples = feedback_delay_samples(feedback_delay_s, robot.framework.sample_time_s)
     if segment_count is not None:
         robot = robot.with_segment_count(segment_count)
     segments = len(robot.segments)
@@ -81,16 +85,19 @@ def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None
     out.mkdir(parents=True, exist_ok=True)
     progress(f"planned {segments} segments (seed {seed}, mode {mode}): own durations "
              + ", ".join(f"{d:.2f}" for d in motion.durations_s)
-             + f" s -> synchronized {motion.trajectory.duration_s:.3f} s; controller {', '.join(names)}")
+             + f" s -> synchronized {motion.trajectory.duration_s:.3f} s; controller {', '.join(names)}"
+             + (f"; feedback delay {delay_samples} samples" if feedback_delay_s else ""))
     results = {}
     for loop in ("closed", "open"):
-        res = simulate(robot, motion, seed, closed_loop=(loop == "closed"), settle_s=settle_s, controller=controller)
+        res = simulate(robot, motion, seed, closed_loop=(loop == "closed"), settle_s=settle_s, controller=controller,
+                       feedback_delay_s=feedback_delay_s)
         simulated = res.time_s[-1] + robot.framework.sample_time_s
         progress(f"{loop} loop: {len(res.time_s)} samples of {robot.framework.sample_time_s * 1e3:g} ms, "
                  f"{simulated:.2f} s simulated in {res.wall_time_s * 1e3:.1f} ms "
                  f"({simulated / res.wall_time_s:.0f}x real time)")
         t = time.perf_counter()
-        info = {"loop": loop, "seed": seed, "mode": mode, "segments": segments, "source": "clarke simulate"}
+        info = {"loop": loop, "seed": seed, "mode": mode, "segments": segments, "source": "clarke simulate",
+                "feedback_delay_s": float(feedback_delay_s)}
         path = out / f"{loop}_loop.mcap"
         count = write_simulation(path, res, info)
         progress(f"recorded {count} messages to {path} in {(time.perf_counter() - t) * 1e3:.0f} ms")
