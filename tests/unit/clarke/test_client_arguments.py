@@ -164,3 +164,45 @@ def test_connect_with_credentials_turns_the_security_profile_on(tmp_path, monkey
     with pytest.raises(ConfigError) as info:
         clarke.connect(endpoint="tcp/127.0.0.1:9", credentials=str(cred))
     assert str(cred) in str(info.value)
+
+
+def _no_open(monkeypatch):
+    """connect() without a network: the Robot it builds is returned unopened."""
+    monkeypatch.setattr(clarke.Robot, "open", lambda self: self)
+    for name in [k for k in __import__("os").environ if k.startswith("CLARKE_")]:
+        monkeypatch.delenv(name)
+
+
+def test_connect_layers_its_arguments_over_the_environment_and_a_mapping(monkeypatch):
+    _no_open(monkeypatch)
+    monkeypatch.setenv("CLARKE_STATS_PERIOD_S", "0.3")
+    monkeypatch.setenv("CLARKE_ZENOH_CONNECT", "tcp/127.0.0.1:7001")
+    r = clarke.connect(robot="lab", settings={"max_age_s": 0.2})
+    assert r.name == "lab" and r.settings.stats_period_s == 0.3 and r.settings.max_age_s == 0.2
+    assert r.settings.zenoh_connect == ("tcp/127.0.0.1:7001",)           # the environment's endpoint
+    r = clarke.connect(endpoint=["tcp/127.0.0.1:7002", "tcp/127.0.0.1:7003"], segments="1-2")
+    assert r.settings.zenoh_connect == ("tcp/127.0.0.1:7002", "tcp/127.0.0.1:7003") and r.name == "demo"
+    assert r.settings.segment_indices(4) == [1, 2] and not r.settings.zenoh_multicast_scouting
+
+
+def test_connect_takes_a_settings_object_as_it_is(monkeypatch):
+    _no_open(monkeypatch)
+    monkeypatch.setenv("CLARKE_STATS_PERIOD_S", "0.3")
+    given = Settings(zenoh_connect=("tcp/127.0.0.1:7004",), stats_period_s=2.0)
+    r = clarke.connect(settings=given)
+    assert r.settings == given                      # the environment does not reach into a Settings
+    r = clarke.connect(settings=given, endpoint="tcp/127.0.0.1:7005")
+    assert r.settings.zenoh_connect == ("tcp/127.0.0.1:7005",) and r.settings.stats_period_s == 2.0
+
+
+def test_credentials_imply_the_security_profile(tmp_path, monkeypatch):
+    _no_open(monkeypatch)
+    cred = tmp_path / "operator.cred"
+    cred.write_text("operator:secret\n")
+    cred.chmod(0o600)
+    r = clarke.connect(credentials=str(cred))
+    assert r.settings.security == "on" and r.settings.security_credentials_file == str(cred)
+    assert clarke.connect(credentials=str(cred), security="off").settings.security == "off"
+    from services.session import zenoh_config
+    conf = str(zenoh_config(r.settings, r.role, r.name))
+    assert '"operator"' in conf and "client" in conf
