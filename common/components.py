@@ -31,23 +31,20 @@ default, and ``pd``) are registered there by the project's pyproject.toml and al
 
 from __future__ import annotations
 
-import functools
-import importlib
-import importlib.metadata
-import inspect
+import importlib  # noqa: F401 -- the tests patch importlib.metadata through this module
 import math
-import types
-import typing
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
+from .component_loader import (KINDS, ComponentSpec, _installed, check_parameters, construct, installed,  # noqa: F401
+                               load_class, one_line, parameters, specs)
 from .control import ClarkeController
 from .errors import ComponentError, ConfigError
 from .layout import JointLayout
 
-CONTROLLER_GROUP = "clarke.controllers"
+CONTROLLER_GROUP = KINDS["controller"].group
 #: The built-in controllers: installed name -> ``module:Class`` (the same as their entry points).
-BUILTIN_CONTROLLERS = {"p": "common.components:PController", "pd": "common.components:PDController"}
+BUILTIN_CONTROLLERS = KINDS["controller"].builtins
 DEFAULT_CONTROLLER = "p"
 
 
@@ -176,114 +173,18 @@ _LEGACY_DEFAULTS = {PController: ("k_p",), PDController: ("k_p", "k_d_s")}
 
 # ------------------------------------------------------------------------------------------ the loader
 
-@functools.lru_cache(maxsize=None)
-def _installed(group: str) -> dict[str, str]:
-    """Entry points of ``group``: name -> ``module:attr`` (empty when the project is not installed)."""
-    try:
-        return {ep.name: ep.value for ep in importlib.metadata.entry_points(group=group)}
-    except Exception:  # noqa: BLE001 -- a broken distribution's metadata: only the built-ins then
-        return {}
-
-
 def installed_controllers() -> dict[str, str]:
     """Every controller resolvable by name: installed name -> ``module:Class`` (built-ins included)."""
-    return {**BUILTIN_CONTROLLERS, **_installed(CONTROLLER_GROUP)}
+    return installed("controller")
 
 
 def load_controller_class(name: str) -> type:
-    """The class named ``name``: ``"module:Class"`` or an installed name (``"p"``, ``"pd"``, ...).
+    """The controller class named ``name``: ``"module:Class"`` or an installed name (``"p"``, ``"pd"``, ...).
 
     Raises ConfigError naming it: unknown name, a module that does not import, no such class,
-    or a class without callable ``reset`` and ``step``.
+    or a class without callable ``reset`` and ``step`` (:func:`common.component_loader.load_class`).
     """
-    if not isinstance(name, str) or not name.strip():
-        raise ConfigError(f"controller component must be a name or 'module:Class', got {name!r}")
-    ref = name if ":" in name else installed_controllers().get(name)
-    if ref is None:
-        raise ConfigError(f"controller {name!r} is not installed (installed: {', '.join(sorted(installed_controllers()))}); "
-                          f"give 'module:Class' for a class of your own")
-    module_name, _, attr = ref.partition(":")
-    try:
-        module = importlib.import_module(module_name)
-    except Exception as exc:  # noqa: BLE001 -- whatever a lab's module raises on import is its error
-        raise ConfigError(f"controller {name!r}: module {module_name!r} does not import: "
-                          f"{type(exc).__name__}: {_one_line(exc)}") from None
-    cls = module
-    for part in attr.split("."):
-        cls = getattr(cls, part, None)
-        if cls is None:
-            raise ConfigError(f"controller {name!r}: module {module_name!r} has no {attr!r}")
-    missing = [m for m in ("reset", "step") if not callable(getattr(cls, m, None))]
-    if not callable(cls) or missing:
-        raise ConfigError(f"controller {name!r}: {attr} is not a controller class: it lacks "
-                          f"{' and '.join(f'{m}()' for m in missing) or 'a constructor'}")
-    return cls
-
-
-def parameters(cls) -> dict[str, inspect.Parameter]:
-    """The parameters of a component class after ``context`` (name -> :class:`inspect.Parameter`)."""
-    try:
-        sig = inspect.signature(cls)
-    except (TypeError, ValueError):
-        return {}
-    params = list(sig.parameters.values())
-    return {p.name: p for p in params[1:]}
-
-
-def _hints(cls) -> dict[str, Any]:
-    try:
-        return typing.get_type_hints(cls.__init__)
-    except Exception:  # noqa: BLE001 -- unresolvable annotations: the constructor checks itself
-        return {}
-
-
-def _accepts(hint, value) -> bool:
-    """Whether a TOML value fits an annotation (float, int, bool, str, list, tuple, their unions); others pass."""
-    if hint is Any or hint is inspect.Parameter.empty:
-        return True
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):
-        return any(_accepts(h, value) for h in typing.get_args(hint))
-    if hint is type(None):
-        return value is None
-    if origin in (list, tuple) or hint in (list, tuple):
-        return isinstance(value, (list, tuple))
-    if hint is bool:
-        return isinstance(value, bool)
-    if hint is float:
-        return isinstance(value, (int, float)) and not isinstance(value, bool)
-    if hint in (int, str):
-        return isinstance(value, hint) and not isinstance(value, bool)
-    return True
-
-
-def _type_name(hint) -> str:
-    return getattr(hint, "__name__", None) or str(hint).replace("typing.", "")
-
-
-def check_parameters(cls, name: str, params: dict, where: str = "") -> None:
-    """Unknown parameters and values of the wrong type for ``cls``'s annotations raise ConfigError naming them."""
-    known = parameters(cls)
-    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in known.values())
-    named = {k: p for k, p in known.items()
-             if p.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)}
-    unknown = sorted(set(params) - set(named))
-    if unknown and not takes_any:
-        raise ConfigError(f"{where}controller {name!r}: unknown parameter(s) {', '.join(unknown)}; "
-                          f"known: {', '.join(named) or 'none'}")
-    hints = _hints(cls)
-    for key, value in params.items():
-        if key in hints and not _accepts(hints[key], value):
-            raise ConfigError(f"{where}controller {name!r}: {key} must be {_type_name(hints[key])}, "
-                              f"got {value!r:.80} ({type(value).__name__})")
-
-
-@dataclass(frozen=True)
-class ComponentSpec:
-    """A component as named for one segment: its name (as written) and its parameters."""
-
-    name: str
-    params: dict
+    return load_class("controller", name)
 
 
 def controller_specs(robot, override: str | None = None) -> list[ComponentSpec]:
@@ -294,21 +195,14 @@ def controller_specs(robot, override: str | None = None) -> list[ComponentSpec]:
     ``pd`` when ``framework.k_d_s > 0`` and ``p`` otherwise (as before components). A segment
     naming the robot-wide component gets the robot-wide parameters under its own.
     """
-    wide = dict(robot.controller or {})
-    wide_name = wide.pop("component", None)
+    wide_name = (robot.controller or {}).get("component")
     if override:
-        wide_name, wide = (override, wide) if override == wide_name else (override, {})
-    default = wide_name or ("pd" if robot.framework.k_d_s > 0 else DEFAULT_CONTROLLER)
+        wide_name = override
     if wide_name in ("p", BUILTIN_CONTROLLERS["p"]) and robot.framework.k_d_s > 0:
         raise ConfigError(f"framework.k_d_s = {robot.framework.k_d_s!r} is a parameter of pd, but the controller "
                           f"is {wide_name!r}; name pd, or set k_d_s = 0")
-    out = []
-    for seg in robot.segments:
-        own = dict(seg.controller or {}) if not override else {}
-        name = own.pop("component", default)
-        params = {**(wide if name == default else {}), **own}
-        out.append(ComponentSpec(name, params))
-    return out
+    default = "pd" if robot.framework.k_d_s > 0 else DEFAULT_CONTROLLER
+    return specs(robot.controller, [seg.controller for seg in robot.segments], override, default)
 
 
 @dataclass(frozen=True, eq=False)
@@ -340,13 +234,8 @@ def build_controllers(robot, segments=None, sample_time_s: float | None = None,
         cls = load_controller_class(spec.name)
         params = {key: getattr(robot.framework, key) for key in _LEGACY_DEFAULTS.get(cls, ())}
         params.update(spec.params)
-        check_parameters(cls, spec.name, params, where)
         context = controller_context(robot, s, sample_time_s)
-        try:
-            component = cls(context, **params)
-        except Exception as exc:  # noqa: BLE001 -- a constructor's refusal is a configuration error
-            raise ConfigError(f"{where}controller {spec.name!r}: {type(exc).__name__}: {_one_line(exc)}") from None
-        out[s] = HostedController(spec.name, component, context)
+        out[s] = HostedController(spec.name, construct("controller", cls, spec.name, context, params, where), context)
     return out
 
 
@@ -384,5 +273,4 @@ def _where(hosted: HostedController) -> str:
     return f"segment {hosted.context.segment}: controller {hosted.name!r} "
 
 
-def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split()) or type(exc).__name__
+_one_line = one_line

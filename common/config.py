@@ -74,6 +74,9 @@ class Settings:
     measured_max_age_samples: float = 3.0     # controller: measured older than this many samples is ignored
     controller_delay_compensation: str = "predict"  # controller: "predict" measured to now (PT1 model), or "none"
     controller_component: str = ""            # controller: every segment's component, over the robot file's ("": its own)
+    trajectory_component: str = ""            # trajectory (and planner): every segment's generator, over the robot file's
+    planner_component: str = ""               # planner: the robot-wide planner, over the robot file's ("": its own)
+    planner_budget_s: float = 2.0             # planner: a plan taking longer refuses the request (too_slow)
     component_budget_s: float | None = None   # controller: a step taking longer is discarded (default half a sample)
     goal_max_lead_s: float = 5.0              # trajectory: a goal may start at most this far ahead of now
     stats_period_s: float = 1.0
@@ -167,6 +170,7 @@ FLOAT_RANGES = {
     "stats_period_s": (0.01, 3600.0, False),
     "planner_dwell_s": (0.0, 3600.0, False),
     "planner_lead_s": (0.0, 10.0, False),
+    "planner_budget_s": (0.0, 600.0, True),
     "encoder_distance_m": (0.0, 1.0, True),
     "heartbeat_period_s": (1e-3, 10.0, False),
     "rate_limit_factor": (0.0, 1000.0, True),

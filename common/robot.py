@@ -58,6 +58,7 @@ class SegmentDesign:
     layout: JointLayout = field(repr=False)
     drives: SegmentDrives | None = None     # [segments.drives] (CANopen, common/drives.py)
     controller: dict | None = None          # controller = { component = "pd", ... } (common/components.py)
+    trajectory: dict | None = None          # trajectory = { component = "exact", ... } (common/trajectory_components.py)
 
     @property
     def reference_distance_m(self) -> float:
@@ -70,9 +71,22 @@ class SegmentDesign:
                "distance_m": list(self.distance_m), "psi_rad": list(self.psi_rad)}
         if self.drives is not None:
             out["drives"] = self.drives.to_dict()
-        if self.controller is not None:
-            out["controller"] = _copy_table(self.controller)
+        for kind in ("controller", "trajectory"):
+            if getattr(self, kind) is not None:
+                out[kind] = _copy_table(getattr(self, kind))
         return out
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A sphere in the robot's base frame that the backbone must not touch: centre [m], radius [m]."""
+
+    center_m: tuple[float, float, float]
+    radius_m: float
+
+    def to_dict(self) -> dict:
+        """The ``[[obstacles]]`` table of a robot file."""
+        return {"center_m": list(self.center_m), "radius_m": self.radius_m}
 
 
 @dataclass(frozen=True)
@@ -85,6 +99,12 @@ class RobotConfig:
     plant: PlantParams = PlantParams()
     #: ``[framework.controller]``: ``component`` and its parameters (common/components.py); None: the default.
     controller: dict | None = field(default=None, hash=False)
+    #: ``[framework.trajectory]`` and ``[framework.planner]`` likewise (common/trajectory_components.py,
+    #: common/planner_components.py).
+    trajectory: dict | None = field(default=None, hash=False)
+    planner: dict | None = field(default=None, hash=False)
+    #: ``[[obstacles]]``: spheres in the base frame, for planners that avoid them.
+    obstacles: tuple[Obstacle, ...] = ()
 
     def with_segment_count(self, count: int) -> "RobotConfig":
         """The first ``count`` segments; when more are asked than defined, the last one repeats."""
@@ -128,10 +148,18 @@ class RobotConfig:
         Used for the ``description`` queryable and for the metadata of recordings.
         """
         framework = asdict(self.framework)
-        if self.controller is not None:
-            framework["controller"] = _copy_table(self.controller)
-        return {"robot": {"name": self.name}, "framework": framework,
-                "plant": asdict(self.plant), "segments": [s.to_dict() for s in self.segments]}
+        for kind in COMPONENT_TABLES:
+            if getattr(self, kind) is not None:
+                framework[kind] = _copy_table(getattr(self, kind))
+        out = {"robot": {"name": self.name}, "framework": framework,
+               "plant": asdict(self.plant), "segments": [s.to_dict() for s in self.segments]}
+        if self.obstacles:
+            out["obstacles"] = [o.to_dict() for o in self.obstacles]
+        return out
+
+
+#: The component tables of ``[framework]`` (each also a key of a segment, but ``planner``: robot-wide).
+COMPONENT_TABLES = ("controller", "trajectory", "planner")
 
 
 def _copy_table(table: dict) -> dict:
@@ -139,7 +167,8 @@ def _copy_table(table: dict) -> dict:
 
 
 def controller_table(value, where: str) -> dict:
-    """A controller table (``[framework.controller]`` or a segment's ``controller``), checked as data.
+    """A component table (``[framework.controller]``, a segment's ``controller``, the same for
+    ``trajectory`` and ``planner``), checked as data.
 
     ``component`` is optional (default: the robot-wide one, else ``p`` / ``pd``) and a non-empty
     string; every other key is a parameter of the component, a number, string, boolean or array.
@@ -158,7 +187,8 @@ def controller_table(value, where: str) -> dict:
 
 
 def make_segment(index: int, n: int, length_m: float, distance_m=0.01, psi_rad=None,
-                 drives: dict | None = None, controller: dict | None = None) -> SegmentDesign:
+                 drives: dict | None = None, controller: dict | None = None,
+                 trajectory: dict | None = None) -> SegmentDesign:
     """Build and validate one segment; errors name the segment."""
     where = f"segment {index}: "
     if isinstance(n, bool) or not isinstance(n, int) or n < 3:
@@ -183,8 +213,34 @@ def make_segment(index: int, n: int, length_m: float, distance_m=0.01, psi_rad=N
         raise ConfigError(str(exc)) from exc
     table = None if drives is None else drives_from_dict(drives, n, where)
     ctl = None if controller is None else controller_table(controller, f"{where}controller")
+    traj = None if trajectory is None else controller_table(trajectory, f"{where}trajectory")
     return SegmentDesign(index, n, float(length_m), tuple(float(x) for x in layout.distance_m),
-                         tuple(float(x) for x in layout.psi), layout, table, ctl)
+                         tuple(float(x) for x in layout.psi), layout, table, ctl, traj)
+
+
+#: Obstacles of one robot file: more is a mistake (each is checked against every backbone point).
+MAX_OBSTACLES = 64
+
+
+def obstacles_from_list(raw, source: str) -> tuple[Obstacle, ...]:
+    """The ``[[obstacles]]`` array: each ``center_m = [x, y, z]`` [m] and ``radius_m`` > 0 [m]."""
+    if not isinstance(raw, list) or not all(isinstance(o, dict) for o in raw):
+        raise ConfigError(f"{source}: obstacles must be an array of tables ([[obstacles]]), got {raw!r:.80}")
+    if len(raw) > MAX_OBSTACLES:
+        raise ConfigError(f"{source}: at most {MAX_OBSTACLES} [[obstacles]], got {len(raw)}")
+    out = []
+    for i, table in enumerate(raw):
+        where = f"{source}: obstacle {i}"
+        unknown = set(table) - {"center_m", "radius_m"}
+        if unknown or "center_m" not in table or "radius_m" not in table:
+            raise ConfigError(f"{where}: needs center_m = [x, y, z] and radius_m, got keys {sorted(table)}")
+        c = table["center_m"]
+        if (not isinstance(c, list) or len(c) != 3
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in c)):
+            raise ConfigError(f"{where}: center_m must be three finite numbers [m], got {c!r:.80}")
+        _number(where, "radius_m", table["radius_m"], 0.0)
+        out.append(Obstacle(tuple(float(x) for x in c), float(table["radius_m"])))
+    return tuple(out)
 
 
 def _number(section: str, name: str, value, minimum: float | None = None, strict: bool = True) -> None:
@@ -243,7 +299,7 @@ def robot_from_dict(data: dict, source: str = "robot file") -> RobotConfig:
         raise ConfigError(f"{source}: a robot description must be a table, got {type(data).__name__}")
     check_nesting(data, source)
     # [zenoh] and [services] hold service settings (common.config), not the robot.
-    unknown = set(data) - {"robot", "framework", "plant", "segments", "zenoh", "services"}
+    unknown = set(data) - {"robot", "framework", "plant", "segments", "obstacles", "zenoh", "services"}
     if unknown:
         raise ConfigError(f"{source}: unknown section(s) {sorted(unknown)}")
     table = data.get("robot", {})
@@ -256,10 +312,11 @@ def robot_from_dict(data: dict, source: str = "robot file") -> RobotConfig:
     if not isinstance(name, str) or not name or any(c in name for c in "/*?$# "):
         raise ConfigError(f"{source}: robot.name must be a non-empty key chunk without / * ? $ # or space, got {name!r}")
     raw_fw = data.get("framework", {})
-    controller = None
-    if isinstance(raw_fw, dict) and "controller" in raw_fw:
-        controller = controller_table(raw_fw["controller"], f"{source}: framework.controller")
-        data = {**data, "framework": {k: v for k, v in raw_fw.items() if k != "controller"}}
+    tables = {}
+    if isinstance(raw_fw, dict):
+        tables = {kind: controller_table(raw_fw[kind], f"{source}: framework.{kind}")
+                  for kind in COMPONENT_TABLES if kind in raw_fw}
+        data = {**data, "framework": {k: v for k, v in raw_fw.items() if k not in COMPONENT_TABLES}}
     fw = _section(data, "framework", FrameworkParams, source)
     _check_framework(fw)
     plant = _section(data, "plant", PlantParams, source)
@@ -274,14 +331,16 @@ def robot_from_dict(data: dict, source: str = "robot file") -> RobotConfig:
         raise ConfigError(f"{source}: at most {MAX_SEGMENTS} [[segments]], got {len(raw_segments)}")
     segs = []
     for i, seg in enumerate(raw_segments):
-        unknown = set(seg) - {"n", "length_m", "distance_m", "psi_rad", "drives", "controller"}
+        unknown = set(seg) - {"n", "length_m", "distance_m", "psi_rad", "drives", "controller", "trajectory"}
         if unknown:
             raise ConfigError(f"{source}: segment {i}: unknown key(s) {sorted(unknown)}")
         if "n" not in seg or "length_m" not in seg:
             raise ConfigError(f"{source}: segment {i}: n and length_m are required")
         segs.append(make_segment(i, seg["n"], seg["length_m"], seg.get("distance_m", 0.01), seg.get("psi_rad"),
-                                 seg.get("drives"), seg.get("controller")))
-    return RobotConfig(name, tuple(segs), fw, plant, controller)
+                                 seg.get("drives"), seg.get("controller"), seg.get("trajectory")))
+    obstacles = obstacles_from_list(data["obstacles"], source) if "obstacles" in data else ()
+    return RobotConfig(name, tuple(segs), fw, plant, tables.get("controller"), tables.get("trajectory"),
+                       tables.get("planner"), obstacles)
 
 
 def parse_toml(text: str, source: str) -> dict:

@@ -37,6 +37,7 @@ from common.config import Settings
 from common.errors import SchemaError
 from common.goal_schedule import RETRY_S, GoalSchedule, SegmentMotion, Tick
 from common.robot import RobotConfig
+from common.trajectory_components import build_trajectories
 
 from .runtime import Service
 from .schedule import PeriodicSchedule
@@ -60,12 +61,14 @@ def _goal_checker(motions: dict[int, SegmentMotion], settings: Settings):
 
 
 def _publish_tick(svc: Service, tick: Tick, out: dict, stamp: int, motions: dict[int, SegmentMotion]) -> None:
-    """Count the tick's events, write its log lines and publish its desired states, each with the
-    ``goal_seq`` of the goal it follows (none before the first goal)."""
+    """Count the tick's events, write its log lines, record the generators' plan times and publish
+    the desired states, each with the ``goal_seq`` of the goal it follows (none before the first goal)."""
     for event in tick.events:
         svc.stats.count("events", event)
     for level, text in tick.log:
         getattr(svc.log, level)("%s", text)
+    for name, seconds in tick.plan_times:
+        svc.stats.latency(f"component_plan:{name}", seconds)
     for s, (position, velocity, acceleration) in tick.desired.items():
         out[s].put(stamp, position=position, velocity=velocity, acceleration=acceleration,
                    goal_seq=motions[s].goal_seq)
@@ -94,20 +97,29 @@ def _state_server(svc: Service, robot: RobotConfig, out: dict):
 
 
 def _update_detail(svc: Service, schedule: PeriodicSchedule, goals: GoalSchedule) -> None:
-    """The schedule's figures and the moving segments in the service's stats."""
+    """The schedule's figures and the moving segments in the service's stats; the status names the
+    segments whose generator failed last (``component_error:<segments>:<component>``)."""
     svc.stats.detail.update(cycles=schedule.cycles, late_cycles=schedule.late, skipped_cycles=schedule.skipped,
                             max_lateness_ms=schedule.max_lateness_s * 1e3, moving=goals.moving())
+    by_name: dict[str, list[int]] = {}
+    for s, name in goals.failed.items():
+        by_name.setdefault(name, []).append(s)
+    svc.stats.status = " ".join(f"component_error:{keys.compact_segments(sorted(segs))}:{name}"
+                                for name, segs in sorted(by_name.items())) or "ok"
 
 
 def main(robot: RobotConfig, settings: Settings) -> int:
     """Run the trajectory generator (eq. (18), replanning) on its absolute schedule until stopped."""
     segments = settings.segment_indices(len(robot.segments))
     ts = settings.sample_time_for(robot)
+    # Built and checked before the session opens: a bad component is one line and exit 2.
+    generators = build_trajectories(robot, segments, ts, settings.trajectory_component or None)
     with Service("trajectory", robot, settings, segments) as svc:
         epoch_ns = time.time_ns()
-        motions = {s: SegmentMotion(robot.segments[s], robot, epoch_ns) for s in segments}
+        motions = {s: SegmentMotion(robot.segments[s], robot, epoch_ns, generators[s]) for s in segments}
+        svc.stats.detail["trajectories"] = {str(s): g.name for s, g in generators.items()}
         schedule = PeriodicSchedule(ts, svc.stop)        # its clock starts at the first tick
-        goals = GoalSchedule(motions, schedule.period_ns, robot.framework.trajectory_mode, RETRY_S)
+        goals = GoalSchedule(motions, schedule.period_ns, RETRY_S)
         arrived: list = []
         # Polled once per tick on this thread: no thread wake-up per message.
         goals_in = svc.subscribe_segments("goal", segments, on_message=lambda s, msg, now: arrived.append((s, msg)),

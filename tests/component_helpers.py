@@ -85,3 +85,53 @@ class NoStep:
 def this_module_imports_fine():
     """Present so that a missing class is told apart from a missing module."""
     return True
+
+
+class _Line:
+    """A straight line at constant speed from ``p0`` (at ``t0``) to ``goal``: a motion of the trajectory interface."""
+
+    def __init__(self, p0, goal, t0: float, speed: float, min_duration_s: float):
+        self.p0, self.goal, self.start_time_s = p0, goal, t0
+        dist = math.hypot(goal[0] - p0[0], goal[1] - p0[1])
+        self.duration_s = max(dist / speed, min_duration_s)
+        self.end_time_s = t0 + self.duration_s
+        T = self.duration_s or 1.0
+        self.v = ((goal[0] - p0[0]) / T, (goal[1] - p0[1]) / T)
+
+    def state_at(self, t):
+        if t >= self.end_time_s:
+            return self.goal, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0)
+        dt = max(t - self.start_time_s, 0.0)
+        return (self.p0[0] + self.v[0] * dt, self.p0[1] + self.v[1] * dt), self.v, (0.0, 0.0), (0.0, 0.0)
+
+
+class LineTrajectory:
+    """A trajectory generator of a lab that does not exist: straight lines at ``speed_m_s`` [m/s] (no limits, no duration())."""
+
+    def __init__(self, context, speed_m_s: float = 0.001):
+        self.context, self.speed = context, speed_m_s
+
+    def plan(self, request):
+        from common.trajectory_components import ReplanResult, TrajectoryPlan
+        return TrajectoryPlan(ReplanResult.OK, self._line(request), "")
+
+    def _line(self, request):
+        return _Line(request.position, request.goal, request.start_time_s, self.speed, request.min_duration_s)
+
+
+class _FlakyLine(_Line):
+    def state_at(self, t):
+        if t - self.start_time_s > 0.5:
+            return (math.nan, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0)
+        return super().state_at(t)
+
+
+class FlakyTrajectory(LineTrajectory):
+    """Raises for a goal with a negative real part; its motions return NaN from 0.5 s after their start."""
+
+    def plan(self, request):
+        from common.trajectory_components import ReplanResult, TrajectoryPlan
+        if request.goal[0] < 0:
+            raise ValueError("this generator cannot go left")
+        return TrajectoryPlan(ReplanResult.OK, _FlakyLine(request.position, request.goal, request.start_time_s,
+                                                         self.speed, request.min_duration_s), "")

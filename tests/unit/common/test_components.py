@@ -66,7 +66,7 @@ def test_a_lab_class_resolves_by_module_and_class():
 
 
 @pytest.mark.parametrize("name,fragments", [
-    ("lqr", ["controller 'lqr' is not installed", "installed: p, pd", "module:Class"]),
+    ("mpc", ["controller 'mpc' is not installed", "installed: ", "p, pd", "module:Class"]),
     ("broken_lab:Ctl", ["controller 'broken_lab:Ctl'", "module 'broken_lab' does not import",
                         "ImportError: no such lab library"]),
     ("component_helpers:Missing", ["module 'component_helpers' has no 'Missing'"]),

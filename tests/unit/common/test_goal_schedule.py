@@ -5,6 +5,7 @@ import numpy as np
 from common.goal_schedule import GoalSchedule, SegmentMotion
 from common.replan import PolyTrajectory, replan_coefficients
 from common.robot import paper_demo
+from common.trajectory_components import build_trajectories
 
 ROBOT = paper_demo()
 SEGMENT = ROBOT.segments[0]
@@ -12,7 +13,8 @@ P = 10_000_000                    # the period [ns]: 10 ms
 
 
 def _schedule(retry_s: float = 0.05, hold=(0.0, 0.0)) -> GoalSchedule:
-    goals = GoalSchedule({0: SegmentMotion(SEGMENT, ROBOT, epoch_ns=0)}, P, "exact", retry_s)
+    exact = build_trajectories(ROBOT, [0], override="exact")[0]
+    goals = GoalSchedule({0: SegmentMotion(SEGMENT, ROBOT, 0, exact)}, P, retry_s)
     if hold is not None:
         goals.seed(0, hold)
     return goals

@@ -99,7 +99,7 @@ def test_the_service_loop_and_the_offline_loop_give_the_same_commands(controller
     """One deterministic stream (desired of eq. (18), noisy measurements, step times) through both
     paths: commands equal to 1e-12, with controller_delay_compensation = "none" (the raw measurement)."""
     robot = _robot(controller, per_segment)
-    settings = Settings(controller_delay_compensation="none")
+    settings = Settings(controller_delay_compensation="none", component_budget_s=1.0)   # no overrun on a busy machine
     motion = plan_demo_motion(robot, seed=3)
     steps = 300
     t_ns = np.arange(steps) * TS_NS

@@ -6,6 +6,7 @@ import pytest
 from common.errors import SchemaError
 from common.replan import PolyTrajectory, ReplanResult, replan_coefficients
 from common.robot import paper_demo
+from common.trajectory_components import build_trajectories
 from services.trajectory import SegmentMotion
 
 ROBOT = paper_demo()
@@ -13,20 +14,20 @@ SEGMENT = ROBOT.segments[0]
 
 
 def _motion() -> SegmentMotion:
-    return SegmentMotion(SEGMENT, ROBOT, epoch_ns=0)
+    return SegmentMotion(SEGMENT, ROBOT, 0, build_trajectories(ROBOT, [0], override="exact")[0])
 
 
 def test_no_state_yet_raises_no_state():
     """Before any measured position the goal is refused with SchemaError no_state (unchanged)."""
     with pytest.raises(SchemaError, match="no_state"):
-        _motion().start(np.array([0.001, 0.0]), 0.0, 0.0, "exact")
+        _motion().start(np.array([0.001, 0.0]), 0.0, 0.0)
 
 
 def test_a_goal_from_rest_starts_a_motion():
     """From the held position the replan is OK: the motion runs for the returned duration."""
     m = _motion()
     m.hold = np.zeros(2)
-    result, duration, detail = m.start(np.array([0.001, 0.0]), 1.0, 0.0, "exact")
+    result, duration, detail = m.start(np.array([0.001, 0.0]), 1.0, 0.0)
     assert result is ReplanResult.OK and detail == "" and duration > 0
     assert m.motion is not None and m.hold is None and m.motion.duration_s == duration
 
@@ -47,18 +48,18 @@ def test_an_infeasible_replan_keeps_the_running_motion():
     """INFEASIBLE: no trajectory, the detail says why, the running motion is untouched (the service retries)."""
     m = _motion()
     running = _running_with_no_feasible_replan(m, 0.0)
-    result, duration, detail = m.start(np.array([0.01, 0.0]), 0.0, 0.0, "exact")
+    result, duration, detail = m.start(np.array([0.01, 0.0]), 0.0, 0.0)
     assert result is ReplanResult.INFEASIBLE and duration is None
     assert detail.startswith(f"segment {SEGMENT.index}: no feasible duration")
     assert m.motion is running
 
 
 def test_an_invalid_goal_is_refused_and_keeps_the_state():
-    """INVALID (a non-finite goal, or a bad mode): no trajectory, the hold is kept; retrying cannot help."""
+    """INVALID (a non-finite goal, or a negative least duration): no trajectory, the hold is kept; retrying cannot help."""
     m = _motion()
     m.hold = np.array([0.001, 0.0])
-    result, duration, detail = m.start(np.array([np.nan, 0.0]), 0.0, 0.0, "exact")
+    result, duration, detail = m.start(np.array([np.nan, 0.0]), 0.0, 0.0)
     assert result is ReplanResult.INVALID and duration is None and "goal must be finite" in detail
-    result, _, detail = m.start(np.array([0.002, 0.0]), 0.0, 0.0, "fast")
-    assert result is ReplanResult.INVALID and "mode must be one of" in detail
+    result, _, detail = m.start(np.array([0.002, 0.0]), 0.0, -1.0)
+    assert result is ReplanResult.INVALID and "min_duration_s" in detail
     assert m.motion is None and m.hold.tolist() == [0.001, 0.0]
