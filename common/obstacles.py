@@ -103,7 +103,7 @@ def _points(q: np.ndarray, distance: np.ndarray, length: np.ndarray, fractions: 
     base_R = np.broadcast_to(np.eye(3), (K, 3, 3))
     base_t = np.zeros((K, 3))
     for i in range(S):
-        out[:, i] = np.einsum("kab,kmb->kma", base_R, T[:, i, :, :3, 3]) + base_t[:, None, :]
+        out[:, i] = T[:, i, :, :3, 3] @ base_R.transpose(0, 2, 1) + base_t[:, None, :]
         base_t = out[:, i, -1]
         base_R = base_R @ T[:, i, -1, :3, :3]
     return out.reshape(K, S * m, 3)
@@ -174,8 +174,8 @@ def clearances(robot, clarke, step_m: float = 0.001) -> np.ndarray:
         for k0 in range(0, K, block):
             pts = _points(q[k0:k0 + block], distance, length, fractions)           # (k, N, 3)
             # |p - c|^2 = |p|^2 - 2 p.c + |c|^2, with the smallest over the samples per obstacle
-            d2 = (np.einsum("knx,knx->kn", pts, pts)[:, :, None] - 2.0 * pts @ centres.T
-                  + np.einsum("jx,jx->j", centres, centres)[None, None, :])
+            d2 = ((pts * pts).sum(axis=-1)[:, :, None] - 2.0 * (pts @ centres.T)
+                  + (centres * centres).sum(axis=-1)[None, None, :])
             out[k0:k0 + block] = np.sqrt(np.maximum(d2.min(axis=1), 0.0)) - radii
     return out[0] if single else out
 
