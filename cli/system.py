@@ -12,7 +12,8 @@ def cmd_simulate(args) -> int:
 
     summary = run_simulation(args.out, seed=args.seed, segment_count=args.segment_count, mode=args.mode,
                              robot_file=args.robot_file, settle_s=args.settle, progress=_out,
-                             controller=args.controller, feedback_delay_s=args.feedback_delay_s)
+                             controller=args.controller, feedback_delay_s=args.feedback_delay_s,
+                             planner=args.planner, trajectory=args.trajectory)
     o = summary["overall"]
     if not o["all_within_limits"]:
         _out("FAILED: a segment exceeded v_max or a_max (see summary.json)")
@@ -28,7 +29,7 @@ def cmd_demo(args) -> int:
                        can_interface=args.can_interface, can_channel=args.can_channel, progress=_out,
                        hosts=args.hosts, security=args.security, bus_protocol=args.bus_protocol,
                        viewer=args.viewer, viewer_port=args.viewer_port, viewer_wait_s=args.viewer_wait,
-                       controller=args.controller)
+                       controller=args.controller, planner=args.planner, trajectory=args.trajectory)
     if not summary["overall"]["all_within_limits"]:
         _out("FAILED: a segment exceeded v_max or a_max (see summary.json)")
         return 1
@@ -87,7 +88,14 @@ def add_commands(sub) -> None:
 
 
 def _controller_option(parser) -> None:
+    """--controller, --planner, --trajectory: components by name or module:Class, over the robot file's."""
     parser.add_argument("--controller", default=None, metavar="NAME|module:Class",
                         help="every segment's controller: an installed name (p, pd, ...) or a class of your own as "
                              "module:Class (on PYTHONPATH), over the robot file's [framework.controller] "
                              "(docs/components.md)")
+    parser.add_argument("--planner", default=None, metavar="NAME|module:Class",
+                        help="the robot's planner: an installed name (goto, sampler, ...) or module:Class, over the "
+                             "robot file's [framework.planner]")
+    parser.add_argument("--trajectory", default=None, metavar="NAME|module:Class",
+                        help="every segment's trajectory generator: an installed name (paper, exact, ...) or "
+                             "module:Class, over the robot file's [framework.trajectory] and trajectory_mode")

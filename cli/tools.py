@@ -66,37 +66,44 @@ def cmd_certs(args) -> int:
 
 
 def cmd_components(args) -> int:
-    """``clarke components``: the installed controllers, their parameters, and what a robot file runs on each segment."""
-    import inspect
+    """``clarke components``: the installed controllers, trajectory generators and planners with their
+    parameters, and what a robot file runs (each segment's controller and generator, the planner)."""
+    from common.component_loader import KINDS, installed, load_class, parameter_defaults
 
-    from common.components import build_controllers, installed_controllers, load_controller_class, parameters
-
-    listing = {}
-    for name, ref in sorted(installed_controllers().items()):
-        try:
-            cls = load_controller_class(name)
-        except ClarkeError as exc:
-            listing[name] = {"class": ref, "error": str(exc)}
-            continue
-        listing[name] = {"class": ref, "parameters": {
-            p.name: (None if p.default is inspect.Parameter.empty else p.default) for p in parameters(cls).values()
-            if p.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)}}
-    report = {"controllers": listing}
-    if args.robot_file or args.controller:
+    report = {}
+    for kind, key in (("controller", "controllers"), ("trajectory", "trajectories"), ("planner", "planners")):
+        listing = {}
+        for name, ref in sorted(installed(kind).items()):
+            try:
+                listing[name] = {"class": ref, "parameters": parameter_defaults(load_class(kind, name))}
+            except ClarkeError as exc:
+                listing[name] = {"class": ref, "error": str(exc)}
+        report[key] = listing
+    if args.robot_file or args.controller or args.planner or args.trajectory:
+        from common.components import build_controllers
+        from common.planner_components import build_planner
         from common.robot import load_robot
+        from common.trajectory_components import build_trajectories
 
         robot = load_robot(args.robot_file)
         report["segments"] = {str(s): h.name for s, h in build_controllers(robot, override=args.controller).items()}
+        report["segment_trajectories"] = {str(s): h.name for s, h in
+                                          build_trajectories(robot, override=args.trajectory).items()}
+        report["planner"] = build_planner(robot, override=args.planner).name
     if args.json:
         _out(json.dumps(report, indent=2, default=repr))
         return 0
-    _out("installed controllers (entry points of clarke.controllers; any other class as module:Class):")
-    for name, entry in listing.items():
-        params = ", ".join(f"{k}={v!r}" for k, v in entry.get("parameters", {}).items())
-        _out(f"  {name:<10} {entry['class']:<40} {entry.get('error') or params}")
-    _out("  (p and pd take k_p and k_d_s from the robot file's framework.k_p and framework.k_d_s by default)")
+    for kind, key in (("controller", "controllers"), ("trajectory", "trajectories"), ("planner", "planners")):
+        _out(f"installed {KINDS[kind].label}s (entry points of {KINDS[kind].group}; any other class as module:Class):")
+        for name, entry in report[key].items():
+            params = ", ".join(f"{k}={v!r}" for k, v in entry.get("parameters", {}).items())
+            _out(f"  {name:<10} {entry['class']:<48} {entry.get('error') or params}")
+    _out("  (p and pd take k_p and k_d_s from the robot file's framework.k_p and framework.k_d_s by default; "
+         "the default generator is framework.trajectory_mode)")
     for s, name in report.get("segments", {}).items():
-        _out(f"segment {s}: {name}")
+        _out(f"segment {s}: {name}; trajectory {report['segment_trajectories'][s]}")
+    if "planner" in report:
+        _out(f"planner: {report['planner']}")
     return 0
 
 
@@ -132,10 +139,15 @@ def add_commands(sub) -> None:
     s.add_argument("--router", action="append", help="with --print-acl: a router's certificate name (repeatable)")
     s.set_defaults(func=cmd_certs)
 
-    s = sub.add_parser("components", help="the installed controllers and their parameters (docs/components.md)")
+    s = sub.add_parser("components", help="the installed controllers, trajectory generators and planners and their "
+                                          "parameters (docs/components.md)")
     s.add_argument("--robot-file", dest="robot_file", default=None,
-                   help="also check this robot file's controllers and list each segment's")
+                   help="also check this robot file's components and list each segment's and the planner")
     s.add_argument("--controller", default=None, metavar="NAME|module:Class",
                    help="with the segments: this controller on every segment, as simulate --controller")
+    s.add_argument("--trajectory", default=None, metavar="NAME|module:Class",
+                   help="with the segments: this trajectory generator on every segment, as simulate --trajectory")
+    s.add_argument("--planner", default=None, metavar="NAME|module:Class",
+                   help="with the segments: this planner, as simulate --planner")
     s.add_argument("--json", action="store_true", help="print the listing as JSON")
     s.set_defaults(func=cmd_components)

@@ -34,17 +34,30 @@ from .components import build_controllers, desired, step_command
 from .errors import ValidationError
 from .robot import RobotConfig
 from .sampler import sample_clarke
-from .trajectory import MODES, Trajectory, plan_synchronized
+from .errors import ClarkeError
+from .path_motion import plan_path_motion
+from .planner_components import PlanRequest, Refusal, build_planner, plan_path
+from .trajectory import MODES, Trajectory
+from .trajectory_components import build_trajectories
 
 
 @dataclass
 class Motion:
-    """The planned motion: per segment start and goal [m], own durations [s], the synchronized trajectory."""
+    """The planned motion: per segment start and goal [m], own durations [s], the synchronized trajectory.
+
+    ``trajectory`` is a :class:`common.trajectory.Trajectory` (one leg) or a
+    :class:`common.path_motion.PathTrajectory` (a planner's path, its legs in ``trajectory.legs``);
+    both evaluate to ``(K, S, 2)`` arrays. ``goals`` is the path's last waypoint, ``durations_s``
+    the first leg's own durations. ``planner`` and ``generators`` name the components that planned it.
+    """
 
     starts: np.ndarray       # (S, 2)
     goals: np.ndarray        # (S, 2)
-    durations_s: np.ndarray  # (S,) each segment's own shortest duration
-    trajectory: Trajectory   # common duration = max(durations_s)
+    durations_s: np.ndarray  # (S,) each segment's own shortest duration (of the first leg)
+    trajectory: Trajectory   # common duration = max(durations_s), or a PathTrajectory
+    planner: str = ""
+    generators: tuple = ()
+    clearance_m: float | None = None    # what the planner says its path keeps, if it says
 
 
 @dataclass
@@ -69,21 +82,46 @@ class SimulationResult:
     wall_time_s: float = 0.0
 
 
-def plan_demo_motion(robot: RobotConfig, seed: int, mode: str | None = None) -> Motion:
-    """Sample a start and a goal per segment (Sec. III, Table I bounds) and synchronize eq. (18)."""
+def sample_demo_goals(robot: RobotConfig, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The demo's start and goal of every segment, ``(S, 2)`` each [m]: the Sec. III sampler (Table I bounds)."""
     fw = robot.framework
-    mode = fw.trajectory_mode if mode is None else mode
-    if mode not in MODES:
-        raise ValidationError(f"mode must be one of {MODES}, got {mode!r}")
     planner_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[0])
     pts = np.stack([
         sample_clarke(planner_rng, 2, phi_max=fw.phi_max_rad, theta_max=fw.theta_max_rad,
                       distance_m=seg.reference_distance_m)
         for seg in robot.segments])                   # (S, 2 samples, 2)
-    starts, goals = pts[:, 0], pts[:, 1]
-    traj, durations = plan_synchronized(starts, goals, robot.layouts, fw.v_max_m_s, fw.a_max_m_s2,
-                                        mode, fw.t_user_s)
-    return Motion(starts, goals, durations, traj)
+    return pts[:, 0], pts[:, 1]
+
+
+def plan_demo_motion(robot: RobotConfig, seed: int, mode: str | None = None, planner: str | None = None,
+                     trajectory: str | None = None) -> Motion:
+    """Sample a start and a goal per segment (Sec. III) and plan the motion with the robot's components.
+
+    The robot's planner (``planner``: a name or ``module:Class`` over the robot file's; default
+    ``goto``) turns the goals into a path from the starts, and every segment's trajectory
+    generator (``trajectory`` over the robot file's; ``mode``, ``paper`` or ``exact``, picks that
+    built-in instead) plans its legs, synchronized (:func:`common.path_motion.plan_path_motion`),
+    as the planner and trajectory services do. With the default components this is eq. (18)
+    from start to goal with the synchronized duration of eq. (17).
+
+    Raises ConfigError for a bad component, ClarkeError when the planner refuses the goals
+    (naming its reason), ComponentError when a component fails.
+    """
+    if mode is not None and mode not in MODES:
+        raise ValidationError(f"mode must be one of {MODES}, got {mode!r}")
+    starts, goals = sample_demo_goals(robot, seed)
+    hosted = build_planner(robot, override=planner)
+    generators = build_trajectories(robot, override=trajectory or mode)
+    S = len(robot.segments)
+    path = plan_path(hosted, PlanRequest({s: tuple(goals[s].tolist()) for s in range(S)},
+                                         {s: tuple(starts[s].tolist()) for s in range(S)}))
+    if isinstance(path, Refusal):
+        raise ClarkeError(f"planner {hosted.name!r} refused the demo's goals ({path.reason}): {path.detail}")
+    waypoints = [{s: wp[s] for s in wp} for wp in path.waypoints]
+    traj, durations = plan_path_motion(starts, waypoints, [generators[s] for s in range(S)], robot.framework.t_user_s)
+    final = traj.legs[-1].goals.copy()
+    return Motion(starts, final, durations, traj, hosted.name, tuple(h.name for h in generators.values()),
+                  path.clearance_m)
 
 
 def _block(matrices) -> np.ndarray:

@@ -150,7 +150,8 @@ def _check_choices(hosts: int, security: str) -> None:
 
 
 def _service_env(motion, seed: int, robot_file, can_interface: str, can_channel: str,
-                 bus_protocol: str = "clarke", controller: str = "") -> dict:
+                 bus_protocol: str = "clarke", controller: str = "", planner: str = "",
+                 trajectory: str = "") -> dict:
     """The settings every process of the demo shares (its placement adds endpoints and security)."""
     env = dict(os.environ, CLARKE_STATS_PERIOD_S="0.5", PYTHONUNBUFFERED="1",
                CLARKE_SIM_START_CLARKE_M=",".join(repr(float(x)) for x in motion.starts.reshape(-1)),
@@ -161,8 +162,9 @@ def _service_env(motion, seed: int, robot_file, can_interface: str, can_channel:
             del env[name]   # the placement decides these
     if robot_file:
         env["CLARKE_ROBOT_FILE"] = str(robot_file)
-    if controller:
-        env["CLARKE_CONTROLLER_COMPONENT"] = controller
+    for name, value in (("CONTROLLER", controller), ("PLANNER", planner), ("TRAJECTORY", trajectory)):
+        if value:
+            env[f"CLARKE_{name}_COMPONENT"] = value
     return env
 
 
@@ -264,7 +266,8 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
              settle_s: float = 2.0, can_interface: str = "virtual", can_channel: str = "vcan0",
              progress=print, hosts: int = 1, security: str = "off", link_proxy: bool = False,
              during_motion=None, bus_protocol: str | None = None, viewer: bool = False,
-             viewer_port: int | None = None, viewer_wait_s: float = 0.0, controller: str | None = None) -> dict:
+             viewer_port: int | None = None, viewer_wait_s: float = 0.0, controller: str | None = None,
+             planner: str | None = None, trajectory: str | None = None) -> dict:
     """Run the demo; returns its summary (also written to ``summary.json``).
 
     ``link_proxy`` (3 hosts): the routers' link passes a delay proxy on ``ops``
@@ -282,7 +285,9 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
 
     ``controller``: every segment's controller component (a name or ``module:Class``), over the
     robot file's; None: ``CLARKE_CONTROLLER_COMPONENT``, ``[services] controller_component``, else
-    the robot file's ``[framework.controller]`` (:mod:`common.components`).
+    the robot file's ``[framework.controller]`` (:mod:`common.components`). ``planner`` and
+    ``trajectory`` likewise for the planner and the trajectory generators (``CLARKE_PLANNER_COMPONENT``,
+    ``CLARKE_TRAJECTORY_COMPONENT``, ``[framework.planner]``, ``[framework.trajectory]``).
 
     Every input is checked before any process starts: seed, settle time [s] and the run's
     length (:mod:`common.limits`), the robot file, the settings and the controllers (built once here).
@@ -294,8 +299,10 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
     viewer_wait_s = check_duration("viewer_wait_s", viewer_wait_s)
     # The demo's own settings, from the flags, the environment and the robot file like the services' (checked).
     resolved, data = load_settings({"robot_file": robot_file, "bus_protocol": bus_protocol,
-                                    "controller_component": controller})
+                                    "controller_component": controller, "planner_component": planner,
+                                    "trajectory_component": trajectory})
     robot_file, bus_protocol, controller = resolved.robot_file, resolved.bus_protocol, resolved.controller_component
+    planner, trajectory = resolved.planner_component or None, resolved.trajectory_component or None
     start_timeout_s = resolved.demo_start_timeout_s
     robot = robot_from_dict(data, robot_file) if robot_file else load_robot(None)   # the file is read once
     build_controllers(robot, sample_time_s=resolved.sample_time_for(robot), override=controller or None)
@@ -309,9 +316,12 @@ def run_demo(out_dir: str | Path, seed: int = 0, mode: str | None = None, robot_
     mode = mode or robot.framework.trajectory_mode
     if mode != robot.framework.trajectory_mode:
         raise ConfigError("the networked demo uses the robot file's trajectory_mode; pass a robot file to change it")
-    motion = plan_demo_motion(robot, seed, mode)
+    # The planner and generators the services will run, offline first: a bad one, or a planner that
+    # refuses the demo's goals, stops the demo before any process starts.
+    motion = plan_demo_motion(robot, seed, planner=planner, trajectory=trajectory)
     check_run_length(robot, motion, settle_s)          # the offline open-loop model of the same run
-    env = _service_env(motion, seed, robot_file, can_interface, can_channel, bus_protocol, controller)
+    env = _service_env(motion, seed, robot_file, can_interface, can_channel, bus_protocol, controller,
+                       planner or "", trajectory or "")
     if viewer:
         view_host = resolved.viewer_host
         view_port, view_note = choose_viewer_port(view_host, viewer_port, resolved.viewer_port)

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from common.components import build_controllers
+from common.errors import ConfigError
 from common.limits import check_duration, check_seed, check_simulated_samples
 from common.robot import RobotConfig, load_robot
 from common.simulation import Motion, feedback_delay_samples, plan_demo_motion, simulate
@@ -57,7 +58,7 @@ def draw_or_skip(closed, out_dir: Path, open_loop=None, progress=lambda line: No
 def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None = None, mode: str | None = None,
                    robot_file: str | Path | None = None, settle_s: float = 2.0,
                    progress=lambda line: None, controller: str | None = None,
-                   feedback_delay_s: float = 0.0) -> dict:
+                   feedback_delay_s: float = 0.0, planner: str | None = None, trajectory: str | None = None) -> dict:
     """Simulate, record, plot (without matplotlib: skipped, one progress line) and summarize; returns the summary dict.
 
     ``robot_file`` None: ``CLARKE_ROBOT_FILE``, else the paper robot (as every command takes it).
@@ -68,7 +69,9 @@ def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None
     run's samples x segments, and every segment's controller (``controller``: the component of
     every segment, a name or ``module:Class``, over the robot file's; :mod:`common.components`).
     ``feedback_delay_s`` [s]: the closed loop's measurements reach the controller that late
-    (:func:`common.simulation.simulate`; recorded in the run info); default none.
+    (:func:`common.simulation.simulate`; recorded in the run info); default none. ``planner`` and
+    ``trajectory``: the robot's planner and every segment's trajectory generator, over the robot
+    file's (:func:`common.simulation.plan_demo_motion`); with ``trajectory`` the ``mode`` is not used.
     """
     check_seed("seed", seed)
     settle_s = check_duration("settle_s", settle_s)
@@ -78,14 +81,21 @@ def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None
         robot = robot.with_segment_count(segment_count)
     segments = len(robot.segments)
     names = sorted({h.name for h in build_controllers(robot, override=controller).values()})
-    mode = mode or robot.framework.trajectory_mode
-    motion = plan_demo_motion(robot, seed, mode)
+    if trajectory and mode:
+        raise ConfigError(f"--mode {mode} picks a built-in trajectory generator, --trajectory {trajectory} another: "
+                          f"give one of them")
+    motion = plan_demo_motion(robot, seed, mode, planner=planner, trajectory=trajectory)
+    mode = "" if trajectory else mode or robot.framework.trajectory_mode    # a lab's generator has no mode
     check_run_length(robot, motion, settle_s)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    progress(f"planned {segments} segments (seed {seed}, mode {mode}): own durations "
+    progress(f"planned {segments} segments (seed {seed}{f', mode {mode}' if mode else ''}): own durations "
              + ", ".join(f"{d:.2f}" for d in motion.durations_s)
-             + f" s -> synchronized {motion.trajectory.duration_s:.3f} s; controller {', '.join(names)}"
+             + f" s -> synchronized {motion.trajectory.duration_s:.3f} s"
+             + (f" over {len(motion.trajectory.legs)} waypoints" if len(getattr(motion.trajectory, "legs", ())) > 1
+                else "")
+             + f"; planner {motion.planner}, trajectory {', '.join(sorted(set(motion.generators)))}"
+             + f"; controller {', '.join(names)}"
              + (f"; feedback delay {delay_samples} samples" if feedback_delay_s else ""))
     results = {}
     for loop in ("closed", "open"):
@@ -97,7 +107,8 @@ def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None
                  f"({simulated / res.wall_time_s:.0f}x real time)")
         t = time.perf_counter()
         info = {"loop": loop, "seed": seed, "mode": mode, "segments": segments, "source": "clarke simulate",
-                "feedback_delay_s": float(feedback_delay_s)}
+                "feedback_delay_s": float(feedback_delay_s), "planner": motion.planner,
+                "trajectory": ",".join(motion.generators)}
         path = out / f"{loop}_loop.mcap"
         count = write_simulation(path, res, info)
         progress(f"recorded {count} messages to {path} in {(time.perf_counter() - t) * 1e3:.0f} ms")

@@ -70,11 +70,19 @@ def write_simulation(path: str | Path, result, run_info: dict[str, str]) -> int:
     S = len(robot.segments)
     topics = {(s, kind): keys.segment_key(name, s, kind) for s in range(S) for kind in keys.KINDS}
     traj = result.motion.trajectory
+    # One goal per leg of the path (one leg without a planner's via points), as the planner publishes them.
+    legs = [(leg.start_time_s, leg.duration_s, leg.goals) for leg in getattr(traj, "legs", ())] or [
+        (traj.start_time_s, traj.duration_s, result.motion.goals)]
+    leg_starts = np.array([start for start, _, _ in legs])
     with McapRecorder(path, robot, run_info) as rec:
-        for s in range(S):
-            payload = schema.encode("goal", 0, int(stamps[0]), position=result.motion.goals[s],
-                                    start_stamp=int(round(traj.start_time_s * 1e9)), duration=traj.duration_s)
-            rec.write(topics[s, "goal"], stamps[0], payload, 0)
+        for seq, (start, duration, goals) in enumerate(legs):
+            stamp = int(round(start * 1e9)) if seq else int(stamps[0])
+            for s in range(S):
+                payload = schema.encode("goal", seq, stamp, position=goals[s], start_stamp=int(round(start * 1e9)),
+                                        duration=duration)
+                rec.write(topics[s, "goal"], stamp, payload, seq)
+        # The goal each sample follows: the last leg started by then (traceability, docs/protocol.md).
+        following = np.clip(np.searchsorted(leg_starts, result.time_s, side="right") - 1, 0, len(legs) - 1).tolist()
         # Plain lists are much faster to pack than numpy scalars.
         dp, dv, da = (result.desired_position.tolist(), result.desired_velocity.tolist(),
                       result.desired_acceleration.tolist())
@@ -83,8 +91,10 @@ def write_simulation(path: str | Path, result, run_info: dict[str, str]) -> int:
         for k, stamp in enumerate(stamps.tolist()):
             for s in range(S):
                 rec.write(topics[s, "desired"], stamp, schema.encode(
-                    "desired", k, stamp, position=dp[k][s], velocity=dv[k][s], acceleration=da[k][s]), k)
-                rec.write(topics[s, "command"], stamp, schema.encode("command", k, stamp, position=cmd[k][s]), k)
+                    "desired", k, stamp, position=dp[k][s], velocity=dv[k][s], acceleration=da[k][s],
+                    goal_seq=following[k]), k)
+                rec.write(topics[s, "command"], stamp, schema.encode("command", k, stamp, position=cmd[k][s],
+                                                                     desired_seq=k, measured_seq=k), k)
                 rec.write(topics[s, "measured"], stamp, schema.encode(
                     "measured", k, stamp, position=mpos[k][s], joints=mj[s][k]), k)
         return rec.count
