@@ -96,11 +96,13 @@ def test_nothing_in_the_way_gives_the_goal_as_the_one_waypoint(shipped, motion):
     assert dense <= path.clearance_m <= dense + 0.0005
 
 
-def test_an_obstacle_on_the_straight_line_gives_a_detour_of_free_legs(shipped, motion):
-    """The shipped file: more than one waypoint, the last the goal, every leg keeping clearance_m = 3 mm when
-    checked densely; the stated clearance is what the dense check finds, to half a step."""
+@pytest.mark.parametrize("clearance_m", [0.003, 0.005])
+def test_an_obstacle_on_the_straight_line_gives_a_detour_of_free_legs(shipped, motion, clearance_m):
+    """The shipped file's obstacles, the planner's default clearance_m (3 mm) and the file's (5 mm): more than
+    one waypoint, the last the goal, every leg keeping clearance_m when checked densely; the stated clearance is
+    what the dense check finds, to half a step."""
     starts, goals = motion
-    planner = _planner(shipped)
+    planner = _planner(shipped, clearance_m=clearance_m)
     path = planner.plan(_request(starts, goals))
     assert isinstance(path, PlannerPath), path
     assert len(path.waypoints) > 1
@@ -125,7 +127,8 @@ def test_the_shipped_file_blocks_the_straight_line_and_frees_start_and_goal(ship
     t0 = time.perf_counter()
     path = plan_path(hosted, _request(starts, goals))
     took = time.perf_counter() - t0
-    assert isinstance(path, PlannerPath) and len(path.waypoints) > 1 and path.clearance_m >= 0.003
+    assert hosted.component.clearance_m == 0.005
+    assert isinstance(path, PlannerPath) and len(path.waypoints) > 1 and path.clearance_m >= 0.005
     assert took < 1.0
 
 
@@ -230,7 +233,7 @@ def test_the_robot_file_loads_it_through_build_planner(shipped):
 
     hosted = build_planner(shipped)
     assert hosted.name == COMPONENT and isinstance(hosted.component, ObstaclePlanner)
-    assert hosted.component.clearance_m == 0.003 and hosted.component.step_m == 0.001
+    assert hosted.component.clearance_m == 0.005 and hosted.component.step_m == 0.001
     assert hosted.context.segments == (0, 1, 2, 3)
 
 
