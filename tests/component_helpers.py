@@ -135,3 +135,40 @@ class FlakyTrajectory(LineTrajectory):
             raise ValueError("this generator cannot go left")
         return TrajectoryPlan(ReplanResult.OK, _FlakyLine(request.position, request.goal, request.start_time_s,
                                                          self.speed, request.min_duration_s), "")
+
+
+class ViaPlanner:
+    """A planner of a lab that does not exist: to the goals through one via point per segment, the midpoint
+    of start and goal moved by ``offset_m`` [m] in the imaginary part."""
+
+    def __init__(self, context, offset_m: float = 0.002):
+        self.context, self.offset = context, offset_m
+
+    def plan(self, request):
+        from common.planner_components import Path, Refusal
+        if not request.goals:
+            return Refusal("invalid", "the via planner needs goals")
+        via = {}
+        for s, g in request.goals.items():
+            p = request.positions.get(s, (0.0, 0.0))
+            via[s] = ((p[0] + g[0]) / 2, (p[1] + g[1]) / 2 + self.offset)
+        return Path([via, dict(request.goals)], clearance_m=0.001)
+
+
+class RaisingPlanner(ViaPlanner):
+    """Raises on every plan."""
+
+    def plan(self, request):
+        raise RuntimeError("this planner always fails")
+
+
+class SlowPlanner(ViaPlanner):
+    """Sleeps ``sleep_s`` [s] (default 0.5 s), then plans as :class:`ViaPlanner`."""
+
+    def __init__(self, context, sleep_s: float = 0.5):
+        super().__init__(context)
+        self.sleep_s = sleep_s
+
+    def plan(self, request):
+        time.sleep(self.sleep_s)
+        return super().plan(request)

@@ -36,6 +36,11 @@ def wait_for(predicate, timeout: float, what: str, interval: float = 0.02):
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
+def wait_alive(bus, service: str, timeout: float = 20.0, robot: str = "demo"):
+    """The first stats message of ``service`` on ``bus`` (the service is up and publishing)."""
+    return wait_for(lambda: bus.stats(robot, service), timeout, f"stats of {service}")
+
+
 class Processes:
     """Starts `clarke run <service>` processes against one router; stops them and checks they stopped."""
 

@@ -16,7 +16,7 @@ from common import keys, schema
 from common.robot import paper_demo
 from common.trajectory import Trajectory, clarke_duration
 
-from zenoh_harness import ROOT, wait_for
+from zenoh_harness import ROOT, wait_alive, wait_for
 
 pytestmark = pytest.mark.integration
 ROBOT = paper_demo()
@@ -26,10 +26,6 @@ TS_NS = int(FW.sample_time_s * 1e9)
 
 def k(segment, kind):
     return keys.segment_key("demo", segment, kind)
-
-
-def wait_alive(bus, service, timeout=20.0):
-    return wait_for(lambda: bus.stats("demo", service), timeout, f"stats of {service}")
 
 
 def test_a_goal_yields_a_desired_stream_with_the_eq17_duration_rate_and_limits(net, bus):
