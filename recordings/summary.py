@@ -5,20 +5,29 @@ offline simulation); the simulation adds the noise-free plant state where it kno
 
 Definitions, per segment (joint values from the segment's decoder, eq. (6)):
 
-- motion window: ``[start, start + duration]`` of the synchronized goal;
+- motion window: from the start of the first synchronized goal to the end of the last (a
+  planner's path is one goal per waypoint, each a leg from rest at the one before);
 - peak joint velocity / acceleration: the largest ``|D v_d|`` / ``|D a_d|`` over the desired
-  stream's samples, and the analytic peak ``Delta rho * 35/16 / T`` / ``Delta rho * 84/(5 sqrt5) / T^2``;
+  stream's samples, and the analytic peak ``Delta rho * 35/16 / T`` / ``Delta rho * 84/(5 sqrt5) / T^2``
+  of eq. (18), the largest over the legs (``Delta rho`` and ``T`` of each leg);
+- own duration: the sum over the legs of each leg's shortest duration for the segment alone (eq. (17));
 - displacement-constraint residual: the largest ``|sum_i rho_i|`` of the desired and of the
   commanded joint values (eq. (3));
 - RMS tracking error: the RMS over the motion window and all joints of ``rho_m - rho_d``;
 - final error: ``|| mean(rho_m over the last 0.5 s) - rho_goal ||_inf`` (the mean averages the
   sensor noise out; the noise-free value is given too when the simulation knows it).
+
+With ``[[obstacles]]`` in the robot file, ``overall.obstacles`` gives per obstacle the smallest
+clearance between the backbone and the sphere (:func:`common.obstacles.clearances`, the backbone
+sampled every 1 mm) over the run, of the recorded measured state and of the desired state: the
+segments' streams are put on one time axis (segment 0's stamps) by linear interpolation.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from common.obstacles import clearances
 from common.trajectory import S1_MAX, S2_MAX, clarke_duration
 
 FINAL_WINDOW_S = 0.5
@@ -37,13 +46,43 @@ def _errors(time_s, joints, desired_time_s, desired_joints, goal_joints, t0, t1)
     return {"rms_m": float(np.sqrt(np.mean(err * err))), "final_m": float(final)}
 
 
-def _window(rec, segment: int) -> tuple[float, float]:
-    """Start [s, on the recording's clock] and duration [s] of the segment's last goal."""
+def _legs(rec, segment: int) -> list[tuple[float, float]]:
+    """Start [s, on the recording's clock] and duration [s] of each of the segment's goals (a path's legs)."""
     goal = rec.stream(segment, "goal")
-    T = float(goal["duration"][-1]) if "duration" in goal.fields else float("nan")
-    if "start_stamp" in goal.fields and np.isfinite(goal["start_stamp"][-1]):
-        return float(goal["start_stamp"][-1]) * 1e-9, T
-    return float(goal.time_s[-1]), T
+    out = []
+    for i in range(len(goal.time_s)):
+        T = float(goal["duration"][i]) if "duration" in goal.fields else float("nan")
+        if "start_stamp" in goal.fields and np.isfinite(goal["start_stamp"][i]):
+            out.append((float(goal["start_stamp"][i]) * 1e-9, T))
+        else:
+            out.append((float(goal.time_s[i]), T))
+    return out
+
+
+def _window(rec, segment: int) -> tuple[float, float]:
+    """Start [s, on the recording's clock] and duration [s] of the segment's motion: first goal's start to last goal's end."""
+    legs = _legs(rec, segment)
+    return legs[0][0], legs[-1][0] + legs[-1][1] - legs[0][0]
+
+
+def _on_one_axis(rec, kind: str):
+    """Every segment's Clarke coordinates of ``kind`` on segment 0's stamps: ``(K, S, 2)`` [m] (linear interpolation)."""
+    streams = [rec.stream(s, kind) for s in rec.segments]
+    t = streams[0].time_s
+    t = t[(t >= max(st.time_s[0] for st in streams)) & (t <= min(st.time_s[-1] for st in streams))]
+    return np.stack([np.stack([np.interp(t, st.time_s, st["position"][:, i]) for i in (0, 1)], axis=1)
+                     for st in streams], axis=1)
+
+
+def obstacle_clearances(rec) -> list[dict]:
+    """Per obstacle of the robot file, the smallest clearance [m] over the run of the measured and the desired backbone."""
+    robot = rec.robot
+    if not robot.obstacles:
+        return []
+    worst = {kind: clearances(robot, _on_one_axis(rec, kind)).min(axis=0) for kind in ("measured", "desired")}
+    return [{"obstacle": i, "center_m": list(o.center_m), "radius_m": o.radius_m,
+             "min_clearance_measured_m": float(worst["measured"][i]),
+             "min_clearance_desired_m": float(worst["desired"][i])} for i, o in enumerate(robot.obstacles)]
 
 
 def summarize(closed, open_loop=None, true_joints=None, true_joints_open=None) -> dict:
@@ -63,7 +102,7 @@ def summarize(closed, open_loop=None, true_joints=None, true_joints_open=None) -
     """
     robot = closed.robot
     fw = robot.framework
-    mode = closed.run_info.get("mode", fw.trajectory_mode)
+    mode = closed.run_info.get("mode") or fw.trajectory_mode     # a lab generator has none: eq. (17) of the robot's mode
     segments = []
     for s, seg in enumerate(robot.segments):
         layout = seg.layout
@@ -78,10 +117,14 @@ def summarize(closed, open_loop=None, true_joints=None, true_joints_open=None) -
         vj = layout.joints_from_clarke(desired["velocity"])
         aj = layout.joints_from_clarke(desired["acceleration"])
         delta = float(np.abs(layout.joints_from_clarke(goal_c - start_c)).max())
-        own = float(clarke_duration(start_c, goal_c, layout, fw.v_max_m_s, fw.a_max_m_s2, mode, fw.t_user_s))
+        own, ana_v, ana_a, here = 0.0, 0.0, 0.0, start_c
+        for (_, T_leg), leg_goal in zip(_legs(closed, s), goal["position"]):   # each leg from rest, eq. (18)
+            leg_delta = float(np.abs(layout.joints_from_clarke(leg_goal - here)).max())
+            own += float(clarke_duration(here, leg_goal, layout, fw.v_max_m_s, fw.a_max_m_s2, mode, fw.t_user_s))
+            if T_leg > 0:
+                ana_v, ana_a = max(ana_v, leg_delta * S1_MAX / T_leg), max(ana_a, leg_delta * S2_MAX / T_leg**2)
+            here = leg_goal
         peak_v, peak_a = float(np.abs(vj).max()), float(np.abs(aj).max())
-        ana_v = delta * S1_MAX / T if T > 0 else 0.0
-        ana_a = delta * S2_MAX / T**2 if T > 0 else 0.0
         goal_j = layout.joints_from_clarke(goal_c)
         entry = {
             "segment": s,
@@ -89,6 +132,7 @@ def summarize(closed, open_loop=None, true_joints=None, true_joints_open=None) -
             "start_clarke_m": start_c.tolist(),
             "goal_clarke_m": goal_c.tolist(),
             "joint_extent_m": delta,
+            "waypoints": len(goal.time_s),
             "own_duration_s": own,
             "duration_s": T,
             "peak_joint_velocity_m_s": peak_v,
@@ -129,6 +173,8 @@ def summarize(closed, open_loop=None, true_joints=None, true_joints_open=None) -
         "all_within_limits": all(e["within_limits"] for e in segments),
         "max_final_error_m": max(e["closed_loop"]["final_m"] for e in segments),
     }
+    if robot.obstacles:
+        overall["obstacles"] = obstacle_clearances(closed)
     if open_loop is not None:
         overall["rms_open_over_closed_all_joints"] = _pooled(segments, "open_loop") / _pooled(segments, "closed_loop")
         if true_joints_open is not None and true_joints is not None:
@@ -147,7 +193,9 @@ def format_table(summary: dict) -> str:
     """A terminal table of the summary, in mm and mm/s."""
     o = summary["overall"]
     lines = [f"robot {o['robot']}: {o['segments']} segments, mode {o['mode']}, duration {o['duration_s']:.3f} s, "
-             f"synchronized {o['synchronized']}, all within limits {o['all_within_limits']}",
+             f"synchronized {o['synchronized']}, all within limits {o['all_within_limits']}"
+             + "".join(f"; obstacle {c['obstacle']}: clearance {1e3 * c['min_clearance_measured_m']:.2f} mm measured"
+                       for c in o.get("obstacles", [])),
              "seg  own T[s]  peak v[mm/s]  peak a[mm/s2]  residual[m]  RMS closed[mm]  RMS open[mm]  ratio  final[mm]"]
     for e in summary["segments"]:
         ol = e.get("open_loop", {}).get("rms_m", float("nan"))

@@ -117,3 +117,19 @@ def test_components_lists_the_installed_controllers_and_a_robot_files_segments(t
     done = clarke("components", "--robot-file", str(path))
     assert done.returncode == 0, done.stderr
     assert "segment 0: component_helpers:TimeAware" in done.stdout and "segment 3: pd" in done.stdout
+
+
+def test_the_docs_planner_runs_in_simulate_and_its_via_point_is_followed(tmp_path):
+    """docs/components.md's Detour planner, written to a folder of the user's, plans two legs in clarke simulate."""
+    text = (ROOT / "docs" / "components.md").read_text()
+    code = next(b for b in re.findall(r"```python\n(.*?)```", text, re.S) if "class Detour" in b)
+    lab = tmp_path / "lab"
+    lab.mkdir()
+    (lab / "myplanner.py").write_text(code)
+    out = tmp_path / "out"
+    done = clarke("simulate", "--planner", "myplanner:Detour", "--out", str(out), "--settle", "1.0",
+                  pythonpath=str(lab), timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "over 2 waypoints; planner myplanner:Detour" in done.stdout
+    for e in summary(out)["segments"]:
+        assert e["closed_loop"]["final_m"] < 1e-4, e
