@@ -6,7 +6,8 @@ itself after each ``planner_dwell_s`` rest, without goals. The robot's planner c
 (:mod:`common.planner_components`: ``goto``, ``sampler``, or a lab's ``module:Class`` named in
 ``[framework.planner]`` or by ``planner_component``) turns a request and the segments' current
 positions into a path of waypoints, or refuses it with a reason (``unreachable``,
-``in_collision``, ``invalid``). A planner that raises or returns something malformed refuses
+``in_collision``, ``invalid``). It sees the current position of every segment the trajectory
+services report, served or not. A planner that raises or returns something malformed refuses
 the request (``component_error``), one slower than ``planner_budget_s`` (default 2 s) too
 (``too_slow``); its plan time is the latency ``component_plan:<planner>``.
 
@@ -143,8 +144,8 @@ class Planner:
 
     def _path(self, goals: dict[int, np.ndarray] | None):
         """The planner component's path for ``goals`` from the fetched states, contained and timed."""
-        positions = {}
-        for s in self.segments:
+        positions = {}                                 # every segment the trajectory services report
+        for s in sorted(self._states):
             try:
                 positions[s] = tuple(float(x) for x in self.state(s)[0])
             except ClarkeError:                        # no fresh state: the planner does not see the segment
