@@ -111,6 +111,7 @@ class Settings:
     sim_drop_prob: float = 0.0                # ... probability of dropping a feedback frame
     sim_corrupt_prob: float = 0.0             # ... probability of a corrupted checksum
     sim_delay_s: float = 0.0                  # ... delay of every feedback frame
+    sim_joint_bias_m: tuple[float, ...] = ()  # actuator-sim: constant joint bias (slack): one value (joint 0 of each segment) or one per joint
     recorder_path: str = "recording.mcap"     # recorder: MCAP file written on the way
     demo_start_timeout_s: float = 60.0        # clarke demo: wait this long for every service to be live
     viewer_host: str = "127.0.0.1"            # viewer: the Foxglove WebSocket server's address ...
@@ -270,6 +271,8 @@ def _convert(name: str, value: Any, label: str):
             items = value.split(",") if isinstance(value, str) else list(value)
             return tuple(str(x).strip() for x in items if str(x).strip())
         if "tuple[float" in kind:
+            if name == "sim_joint_bias_m" and isinstance(value, (int, float)) and not isinstance(value, bool):
+                value = [value]                         # one number: joint 0 of every segment
             items = value.split(",") if isinstance(value, str) else list(value)
             if any(isinstance(x, bool) for x in items):
                 raise ValueError(value)
@@ -354,7 +357,7 @@ def _check(s: Settings, label=None) -> Settings:
     if s.encoder_psi_rad and len(s.encoder_psi_rad) != s.encoder_n:
         raise ConfigError(f"{label('encoder_psi_rad')} must list encoder_n = {s.encoder_n} angles, "
                           f"got {len(s.encoder_psi_rad)}")
-    for name in ("encoder_psi_rad", "sim_start_clarke_m"):
+    for name in ("encoder_psi_rad", "sim_start_clarke_m", "sim_joint_bias_m"):
         if not all(math.isfinite(x) for x in getattr(s, name)):
             raise ConfigError(f"{label(name)} must be finite numbers, got {getattr(s, name)!r}")
     return s
@@ -368,6 +371,8 @@ def check_settings_for_robot(s: Settings, robot, label=None) -> None:
       workspace :math:`\\lVert\\bar\\rho\\rVert \\le d\\,\\varphi_\\mathrm{max}` (eq. (9) with
       the reference distance :math:`d` of the segment);
     - ``sim_silence`` names existing nodes;
+    - ``sim_joint_bias_m`` is one bias (joint 0 of every segment) or one per joint of the robot,
+      each :math:`|b| \\le` 10 mm (:func:`common.actuator.joint_bias_from_spec`);
     - ``sim_step_s`` is no longer than the feedback and heartbeat periods (a node sends at most
       once per step).
 
@@ -399,6 +404,13 @@ def check_settings_for_robot(s: Settings, robot, label=None) -> None:
             where = f"segment {seg}" if seg >= count else f"joint {joint} of segment {seg}"
             have = f"{count} segments" if seg >= count else f"{robot.segments[seg].n} joints"
             raise ConfigError(f"{label('sim_silence')}: there is no {where} (the robot has {have})")
+    if s.sim_joint_bias_m:
+        from .actuator import joint_bias_from_spec
+
+        try:
+            joint_bias_from_spec([seg.n for seg in robot.segments], s.sim_joint_bias_m, label("sim_joint_bias_m"))
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
     feedback_s = s.sim_feedback_period_s or s.sample_time_for(robot)
     for name, period_s in (("sim_feedback_period_s", feedback_s), ("heartbeat_period_s", s.heartbeat_period_s)):
         if s.sim_step_s > period_s * (1 + 1e-9):
