@@ -10,16 +10,69 @@ series in :math:`a`), so a simulation that wakes up late can catch up in one ste
 
 .. math:: y_{k+m} = a^m\\,y_k + (1 - a^m)\\,u_k,\\qquad m = 0, 1, 2, \\ldots
 
-What a sensor reports is :math:`y_k + w_k` with :math:`w_k \\sim \\mathcal{U}[-A, A]` independent per
+What a sensor reports is :math:`y_k + b + w_k` with :math:`w_k \\sim \\mathcal{U}[-A, A]` independent per
 joint and sample (demo: A = 0.1 mm), drawn from a seeded generator.
+
+Constant joint bias. :math:`b` [m] per joint (default 0) is an offset between what the actuator
+holds and where the tendon really is (tendon slack, friction): the joint's position is the PT1
+state plus :math:`b`, :math:`\\rho_k = y_k + b`, and that is what the sensor measures. The
+Clarke coordinates see only its part in the image of the decoder, :math:`E b` (encoder eq. (5));
+the rest, :math:`(I - D E) b` (with the decoder D of eq. (6)), including the common mode
+:math:`\\bar b = \\tfrac{1}{n}\\sum_i b_i` that breaks the displacement constraint eq. (3), stays in the
+joints whatever a controller on the manifold commands. :func:`joint_bias_from_spec` reads the
+shorthand of ``clarke simulate --joint-bias-m`` and the setting ``sim_joint_bias_m``.
 """
 
 from __future__ import annotations
+
+import math
+from numbers import Real
 
 import numpy as np
 
 from .errors import ValidationError
 from .validate import finite_array, non_negative, positive
+
+#: Largest constant joint bias [m] a simulated plant accepts: 10 mm, about the reach of a
+#: joint of the paper's robot (d phi_max = 20.9 mm); more is a broken tendon, not slack.
+MAX_JOINT_BIAS_M = 0.01
+
+
+def joint_bias_from_spec(joint_counts, spec, name: str = "joint_bias_m") -> np.ndarray | None:
+    """Every joint's constant bias [m], stacked over segments (base first), from its shorthand.
+
+    ``spec`` is None or empty (no bias: returns None), one number (that bias on joint 0 of every
+    segment, the others 0), or one number per joint of the robot (``sum(joint_counts)``, stacked
+    over segments); a string holds the numbers separated by commas (``"0.0005"``). ``joint_counts`` are the segments' joint counts n_s. Returns an array of
+    shape ``(sum(joint_counts),)``.
+
+    Raises ValidationError naming ``name`` for a value that is not a finite number with
+    :math:`|b| \\le` :data:`MAX_JOINT_BIAS_M`, or for a wrong count.
+    """
+    if spec is None:
+        return None
+    if isinstance(spec, str):
+        try:
+            spec = [float(x) for x in spec.split(",") if x.strip()]
+        except ValueError:
+            raise ValidationError(f"{name} must be numbers of metres separated by commas, got {spec!r:.80}") from None
+    values = [spec] if isinstance(spec, Real) else list(spec)
+    if not values:
+        return None
+    total = int(sum(joint_counts))
+    for x in values:
+        if isinstance(x, bool) or not isinstance(x, Real) or not (
+                math.isfinite(float(x)) and abs(float(x)) <= MAX_JOINT_BIAS_M):
+            raise ValidationError(f"{name} must be finite numbers of metres with |b| <= {MAX_JOINT_BIAS_M:g} m, "
+                                  f"got {x!r:.80}")
+    if len(values) == 1:
+        out = np.zeros(total)
+        out[np.cumsum([0] + list(joint_counts))[:-1]] = float(values[0])
+        return out
+    if len(values) != total:
+        raise ValidationError(f"{name} must be one number (joint 0 of every segment) or one per joint of the robot "
+                              f"({total} = {' + '.join(str(int(n)) for n in joint_counts)}), got {len(values)}")
+    return np.array(values, dtype=np.float64)
 
 
 class PT1Actuators:
@@ -37,11 +90,20 @@ class PT1Actuators:
         A [m], >= 0.
     rng : numpy.random.Generator, optional
         Noise source; required when A > 0.
+    bias_m : array_like, optional
+        Constant joint bias :math:`b` [m], the bank's shape (module docstring); default none.
+        :attr:`position_m` stays the PT1 state y; :attr:`joint_position_m` is :math:`y + b`.
     """
 
     def __init__(self, initial_position_m, time_constant_s: float, sample_time_s: float,
-                 noise_amplitude_m: float = 0.0, rng: np.random.Generator | None = None):
+                 noise_amplitude_m: float = 0.0, rng: np.random.Generator | None = None, bias_m=None):
         self.position_m = finite_array("initial_position_m", initial_position_m).copy()
+        self.bias_m = None
+        if bias_m is not None:
+            bias = finite_array("bias_m", bias_m)
+            if bias.shape != self.position_m.shape:
+                raise ValidationError(f"bias_m must have shape {self.position_m.shape}, got {bias.shape}")
+            self.bias_m = bias.copy() if np.any(bias) else None
         self.time_constant_s = positive("time_constant_s", time_constant_s)
         self.sample_time_s = positive("sample_time_s", sample_time_s)
         self.noise_amplitude_m = non_negative("noise_amplitude_m", noise_amplitude_m)
@@ -70,12 +132,17 @@ class PT1Actuators:
         self.position_m += (1.0 - decay) * u
         return self.position_m
 
+    @property
+    def joint_position_m(self) -> np.ndarray:
+        """Where the joints really are [m]: the PT1 state plus the bias, :math:`y + b` (a copy)."""
+        return self.position_m.copy() if self.bias_m is None else self.position_m + self.bias_m
+
     def measure(self) -> np.ndarray:
-        """The position as a sensor reports it: true position plus uniform noise [m]."""
+        """The position as a sensor reports it: the joint position :math:`y + b` plus uniform noise [m]."""
         if self.noise_amplitude_m == 0.0:
-            return self.position_m.copy()
+            return self.joint_position_m
         a = self.noise_amplitude_m
-        return self.position_m + self.rng.uniform(-a, a, self.position_m.shape)
+        return self.joint_position_m + self.rng.uniform(-a, a, self.position_m.shape)
 
 
 class PT1Joints:
