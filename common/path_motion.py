@@ -162,4 +162,28 @@ def plan_path_motion(starts, waypoints, generators: list[HostedTrajectory], t_us
     return PathTrajectory(legs, generators), own_first
 
 
-__all__ = ["Leg", "PathTrajectory", "plan_path_motion"]
+
+def tip_path(robot, origin, waypoints, per_leg: int = 16) -> np.ndarray:
+    """The tip's path [m], ``(M, 3)`` in the base frame, along a path's legs: what the figures and the
+    Foxglove scene draw as the planned path.
+
+    Along each leg the whole chain moves on the straight line of its Clarke coordinates (module
+    docstring); ``per_leg`` configurations per leg (>= 1, the leg's end included) are mapped to
+    the tip with the constant-curvature kinematics of eqs. (9)-(12). ``origin`` is ``(S, 2)``
+    [m]; ``waypoints`` a list of ``(S, 2)`` configurations [m].
+    """
+    from .kinematics import chain_shape
+
+    distance = np.array([seg.reference_distance_m for seg in robot.segments])
+    length = np.array([seg.length_m for seg in robot.segments])
+    here = np.asarray(origin, dtype=float)
+    configurations = [here]
+    for wp in waypoints:
+        wp = np.asarray(wp, dtype=float)
+        for sigma in np.arange(1, per_leg + 1) / per_leg:
+            configurations.append(here + sigma * (wp - here))
+        here = wp
+    return np.array([chain_shape(q, distance, length, 2)[1][-1][:3, 3] for q in configurations])
+
+
+__all__ = ["Leg", "PathTrajectory", "plan_path_motion", "tip_path"]

@@ -50,6 +50,7 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from common.kinematics import chain_backbone  # noqa: E402
+from common.path_motion import tip_path  # noqa: E402
 from recordings.recording import Recording, Stream, read_recording  # noqa: E402
 
 log = logging.getLogger(__name__)
@@ -101,14 +102,15 @@ def _field(rec: Recording, segment: int, kind: str, name: str, figure: str) -> t
 def _start_ns(rec: Recording) -> int:
     """The zero of every time axis [ns]: the start of the (last) synchronized motion.
 
-    That is the goals' ``start_stamp`` when they carry one, so that a networked run (which
-    holds its start configuration for a while) and the offline model of the same motion line
-    up; otherwise the earliest message of the recording.
+    That is the goals' ``start_stamp`` when they carry one (of the first leg of the last path,
+    :meth:`~recordings.recording.Recording.last_path`), so that a networked run (which holds its
+    start configuration for a while) and the offline model of the same motion line up; otherwise
+    the earliest message of the recording.
     """
     if not rec.streams:
         raise ClarkeError("the recording has no clarke messages")
-    starts = [float(st["start_stamp"][-1]) for (seg, kind), st in rec.streams.items()
-              if kind == "goal" and "start_stamp" in st.fields and np.isfinite(st["start_stamp"][-1])]
+    starts = [float(st["start_stamp"][rec.last_path(seg)[0]]) for (seg, kind), st in rec.streams.items()
+              if kind == "goal" and "start_stamp" in st.fields and np.isfinite(st["start_stamp"][rec.last_path(seg)[0]])]
     return int(min(starts)) if starts else rec.start_stamp_ns
 
 
@@ -370,7 +372,10 @@ def figure_robot_sequence(rec: Recording, path, frames: int = 6) -> Path:
         \\phi = \\frac{\\|\\bar\\rho\\|_2}{d}, \\qquad \\theta = \\operatorname{atan2}(\\rho_\\mathrm{Im}, \\rho_\\mathrm{Re}),
 
     each segment starting at the tip frame of the one before. The goal configuration (the last
-    goal message of each segment) is drawn faint and dashed in every frame. The three axes share
+    goal message of each segment) is drawn faint and dashed in every frame, the planned path of
+    the tip (from the first desired configuration through every goal, i.e. every waypoint of a
+    planner's path, :func:`common.path_motion.tip_path`) dotted, and the robot file's obstacles as
+    wire spheres. The three axes share
     one scale (the box aspect follows the data spans) and the limits, computed from all frames
     and the goal, are the same in every frame; axes in mm. The base frame is marked by a black
     square at the origin; the first segment leaves it along +z.
@@ -420,10 +425,13 @@ def figure_robot_sequence(rec: Recording, path, frames: int = 6) -> Path:
         rho = np.stack([pos[index[s][f]] for s, (_, pos) in enumerate(measured)])
         shapes.append(chain_backbone(rho, distance, length, POINTS_PER_SEGMENT)[0] * MM_PER_M)
     goal_shape = chain_backbone(goal, distance, length, POINTS_PER_SEGMENT)[0] * MM_PER_M
+    planned = _planned_tip_path(rec, S) * MM_PER_M
+    spheres = [_sphere(o) for o in robot.obstacles]
 
     # One scale on all three axes (box aspect = data spans), the same limits in every frame;
     # a thin axis (e.g. a straight robot seen along z) keeps a quarter of the largest span.
-    every = np.concatenate([p.reshape(-1, 3) for p in shapes] + [goal_shape.reshape(-1, 3)])
+    every = np.concatenate([p.reshape(-1, 3) for p in shapes] + [goal_shape.reshape(-1, 3), planned]
+                           + [np.stack(xyz, axis=-1).reshape(-1, 3) for xyz in spheres])
     lo, hi = every.min(axis=0), every.max(axis=0)
     centre = (lo + hi) / 2.0
     largest = float(np.max(hi - lo)) or float(length.sum() * MM_PER_M)
@@ -431,8 +439,8 @@ def figure_robot_sequence(rec: Recording, path, frames: int = 6) -> Path:
 
     ncols = min(frames, max(3, math.ceil(math.sqrt(frames))))
     nrows = math.ceil(frames / ncols)
-    legend_cols = min(S + 1, 3 * ncols)
-    legend_rows = math.ceil((S + 1) / legend_cols)
+    legend_cols = min(S + 3, 3 * ncols)
+    legend_rows = math.ceil((S + 3) / legend_cols)
     bottom = 0.4 + 0.2 * legend_rows                          # [in] room for the legend
     height = 3.3 * nrows + 0.6 + bottom                       # [in]
     # Constrained layout does not see the z labels of 3D axes; fixed margins keep them inside.
@@ -444,6 +452,9 @@ def figure_robot_sequence(rec: Recording, path, frames: int = 6) -> Path:
         for s in range(S):
             g = goal_shape[s]
             ax.plot(g[:, 0], g[:, 1], g[:, 2], color=_colour(s), lw=1.0, ls="--", alpha=0.35)
+        ax.plot(planned[:, 0], planned[:, 1], planned[:, 2], color="0.15", lw=0.9, ls=":")
+        for xyz in spheres:
+            ax.plot_wireframe(*xyz, color="tab:red", lw=0.4, alpha=0.5)
         for s in range(S):
             p = shapes[f][s]
             ax.plot(p[:, 0], p[:, 1], p[:, 2], color=_colour(s), lw=2.5, solid_capstyle="round")
@@ -457,9 +468,33 @@ def figure_robot_sequence(rec: Recording, path, frames: int = 6) -> Path:
         ax.set_title(f"t = {(at_ns[f] - start) * 1e-9:.2f} s", fontsize=9)
     handles = [Line2D([], [], color=_colour(s), lw=2.5, label=f"segment {s}") for s in range(S)]
     handles.append(Line2D([], [], color="0.3", lw=1.0, ls="--", alpha=0.5, label="goal"))
+    handles.append(Line2D([], [], color="0.15", lw=0.9, ls=":", label="planned tip path"))
+    if spheres:
+        handles.append(Line2D([], [], color="tab:red", lw=0.8, alpha=0.6, label="obstacle"))
     fig.legend(handles=handles, loc="lower center", ncols=legend_cols, fontsize=8, frameon=False)
     fig.suptitle(_title(rec, "Image sequence of the measured motion"), y=1.0 - 0.1 / height, va="top")
     return _save(fig, path)
+
+
+def _planned_tip_path(rec: Recording, S: int) -> np.ndarray:
+    """The tip's planned path [m], (M, 3): from the first desired configuration through every goal (a path's legs)."""
+    origin = np.stack([rec.stream(s, "desired")["position"][0] for s in range(S)])
+    goals = [rec.stream(s, "goal")["position"] for s in range(S)]
+    if all(len(g) > 1 for g in goals):                  # the last path, from where the motion before it ended
+        firsts = [rec.last_path(s)[0] for s in range(S)]
+        if all(f > 0 for f in firsts):
+            origin = np.stack([goals[s][firsts[s] - 1] for s in range(S)])
+        goals = [goals[s][firsts[s]:] for s in range(S)]
+    legs = max(len(g) for g in goals)
+    waypoints = [np.stack([goals[s][min(k, len(goals[s]) - 1)] for s in range(S)]) for k in range(legs)]
+    return tip_path(rec.robot, origin, waypoints)
+
+
+def _sphere(obstacle, n: int = 12):
+    """A wire sphere of an obstacle [mm]: x, y, z grids of (n, n)."""
+    u, v = np.meshgrid(np.linspace(0.0, 2.0 * np.pi, n), np.linspace(0.0, np.pi, n))
+    c, r = np.array(obstacle.center_m) * MM_PER_M, obstacle.radius_m * MM_PER_M
+    return c[0] + r * np.cos(u) * np.sin(v), c[1] + r * np.sin(u) * np.sin(v), c[2] + r * np.cos(v)
 
 
 # --------------------------------------------------------------------------- all

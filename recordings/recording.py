@@ -343,6 +343,21 @@ class Recording:
             cut = " (the recording is truncated)" if self.truncated else ""
             raise ClarkeError(f"the recording has no {kind!r} messages for segment {segment}{cut}") from None
 
+    def last_path(self, segment: int) -> list[int]:
+        """Indices of the goals of ``segment``'s last motion: the last goal and the ones before it that
+        it follows as the legs of one path (each leg's ``start_stamp`` the end of the one before,
+        within 1 ms). A goal without ``start_stamp`` and ``duration`` is a motion of its own."""
+        goal = self.stream(segment, "goal")
+        last = len(goal.time_s) - 1
+        if not {"start_stamp", "duration"} <= set(goal.fields):
+            return [last]
+        start, duration = goal["start_stamp"], goal["duration"]
+        first = last
+        while first > 0 and np.isfinite(start[first - 1]) and np.isfinite(duration[first - 1]) and \
+                abs(start[first] - (start[first - 1] + duration[first - 1] * 1e9)) <= 1e6:
+            first -= 1
+        return list(range(first, last + 1))
+
     @property
     def segments(self) -> list[int]:
         """Indices of the robot's segments (all of them, whether or not they have streams)."""

@@ -47,10 +47,10 @@ def _errors(time_s, joints, desired_time_s, desired_joints, goal_joints, t0, t1)
 
 
 def _legs(rec, segment: int) -> list[tuple[float, float]]:
-    """Start [s, on the recording's clock] and duration [s] of each of the segment's goals (a path's legs)."""
+    """Start [s, on the recording's clock] and duration [s] of each goal of the segment's last motion (a path's legs)."""
     goal = rec.stream(segment, "goal")
     out = []
-    for i in range(len(goal.time_s)):
+    for i in rec.last_path(segment):
         T = float(goal["duration"][i]) if "duration" in goal.fields else float("nan")
         if "start_stamp" in goal.fields and np.isfinite(goal["start_stamp"][i]):
             out.append((float(goal["start_stamp"][i]) * 1e-9, T))
@@ -118,7 +118,10 @@ def summarize(closed, open_loop=None, true_joints=None, true_joints_open=None) -
         aj = layout.joints_from_clarke(desired["acceleration"])
         delta = float(np.abs(layout.joints_from_clarke(goal_c - start_c)).max())
         own, ana_v, ana_a, here = 0.0, 0.0, 0.0, start_c
-        for (_, T_leg), leg_goal in zip(_legs(closed, s), goal["position"]):   # each leg from rest, eq. (18)
+        legs = closed.last_path(s)
+        if legs[0] > 0:                  # an earlier motion: this one starts where the goal before it ended
+            here = goal["position"][legs[0] - 1]
+        for (_, T_leg), leg_goal in zip(_legs(closed, s), goal["position"][legs]):   # each leg from rest, eq. (18)
             leg_delta = float(np.abs(layout.joints_from_clarke(leg_goal - here)).max())
             own += float(clarke_duration(here, leg_goal, layout, fw.v_max_m_s, fw.a_max_m_s2, mode, fw.t_user_s))
             if T_leg > 0:
@@ -132,7 +135,7 @@ def summarize(closed, open_loop=None, true_joints=None, true_joints_open=None) -
             "start_clarke_m": start_c.tolist(),
             "goal_clarke_m": goal_c.tolist(),
             "joint_extent_m": delta,
-            "waypoints": len(goal.time_s),
+            "waypoints": len(legs),
             "own_duration_s": own,
             "duration_s": T,
             "peak_joint_velocity_m_s": peak_v,

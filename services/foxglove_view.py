@@ -12,7 +12,9 @@ Channels (docs/foxglove.md describes each field):
 topic                          schema                    content
 =============================  ========================  ==============================================
 ``/scene``                     ``foxglove.SceneUpdate``  per segment: the measured backbone (solid), the
-                                                         desired one (faded), the goal tip (sphere)
+                                                         desired one (faded), the goal tip (sphere); the
+                                                         planned tip path (line through every leg of a
+                                                         planner's path) and the obstacles (spheres)
 ``/tf``                        ``foxglove.FrameTransforms``  ``base`` -> ``S<s>_tip`` (measured),
                                                          ``base`` -> ``goal_tip``
 ``/clarke/S<s>/<kind>``        JSON ``clarke.Clarke``    Clarke coordinates ``re``, ``im`` [m] of goal,
@@ -40,6 +42,7 @@ import numpy as np
 from common import keys, schema
 from common.errors import ClarkeError, SchemaError
 from common.kinematics import chain_shape
+from common.path_motion import tip_path
 from common.robot import RobotConfig
 from common.stats_identity import decode_stats
 
@@ -87,6 +90,10 @@ STATUS_SCHEMA = {"title": "clarke.Status", "type": "object", "properties": {
 MEASURED_COLOR = (0.10, 0.45, 0.85, 1.0)
 DESIRED_COLOR = (0.95, 0.55, 0.10, 0.35)
 GOAL_COLOR = (0.20, 0.75, 0.30, 0.9)
+PLAN_COLOR = (0.15, 0.15, 0.15, 0.8)
+OBSTACLE_COLOR = (0.85, 0.15, 0.15, 0.35)
+#: At most this many legs of a planned path are drawn (a planner may return up to 10,000 waypoints).
+MAX_PLAN_LEGS = 1000
 
 
 def clarke_topic(segment: int, kind: str) -> str:
@@ -118,6 +125,13 @@ def quaternion(R: np.ndarray) -> tuple[float, float, float, float]:
     q[j] = (R[j, i] + R[i, j]) / s
     q[k] = (R[k, i] + R[i, k]) / s
     return q[0], q[1], q[2], (R[k, j] - R[j, k]) / s
+
+
+def _translation(xyz) -> np.ndarray:
+    """The homogeneous transform of a pure translation ``xyz`` [m]."""
+    T = np.eye(4)
+    T[:3, 3] = xyz
+    return T
 
 
 def _stamp(ns: int) -> fm.Timestamp:
@@ -202,6 +216,9 @@ class RobotView:
         self.length = np.array([seg.length_m for seg in robot.segments])
         self.segments = [_Segment() for _ in range(self.S)]
         self.scenes = 0
+        self._plan_origin: np.ndarray | None = None   # (S, 2) where the planned path starts [m]
+        self._plan_legs: list[list] = []              # [start_stamp, duration [s], {segment: goal}] per leg
+        self._plan_tip: np.ndarray | None = None       # (M, 3) the planned tip path [m], drawn until it changes
         ctx = context
         self.scene = fch.SceneUpdateChannel(SCENE_TOPIC, context=ctx)
         self.tf = fch.FrameTransformsChannel(TF_TOPIC, context=ctx)
@@ -220,6 +237,8 @@ class RobotView:
         stamp = int(msg["stamp"])
         if self._due is not None and stamp > self._due:
             self.flush()
+        if kind == "goal":
+            self._plan(segment, msg)
         self.segments[segment].latest[kind] = msg
         ch = self.clarke[segment, kind]
         if ch.has_sinks():
@@ -239,6 +258,25 @@ class RobotView:
             self._error(segment, msg, stamp)
             if self._last_scene_ns is None or stamp - self._last_scene_ns >= self.scene_period_ns:
                 self._last_scene_ns = self._due = stamp
+
+    def _plan(self, segment: int, goal: dict) -> None:
+        """Add a goal to the planned path: a leg of the current path (same start stamp, or starting where
+        the last leg ends, within 1 ms), or the first leg of a new path (which starts at the desired
+        state of the scene that first draws it)."""
+        start, duration = goal.get("start_stamp"), goal.get("duration", 0.0)
+        legs = self._plan_legs
+        leg = next((x for x in legs if start is not None and x[0] == start), None)
+        if leg is None:
+            chained = legs and start is not None and legs[-1][0] is not None and \
+                abs(start - (legs[-1][0] + legs[-1][1] * 1e9)) <= 1e6
+            if not chained:
+                self._plan_origin = None
+                legs.clear()
+            leg = [start, duration, {}]
+            legs.append(leg)
+            del legs[:-MAX_PLAN_LEGS]
+        leg[2][segment] = tuple(goal["position"])
+        self._plan_tip = None
 
     def flush(self) -> None:
         """Draw the scene that is due, if any (on its own it waits for the first later stamp)."""
@@ -306,6 +344,7 @@ class RobotView:
                                            metadata=[fm.KeyValuePair(key="rho", value=",".join(
                                                f"{v:.9g}" for v in goal.ravel()))]))
             transforms.append(self._transform(ts, "goal_tip", tips[-1]))
+        entities += self._plan_entities(ts)
         if measured_tips is not None:
             transforms += [self._transform(ts, f"S{s}_tip", measured_tips[s]) for s in range(self.S)]
         if entities:
@@ -313,6 +352,34 @@ class RobotView:
             self.scenes += 1
         if transforms:
             self.tf.log(fm.FrameTransforms(transforms=transforms), log_time=stamp)
+
+    def _plan_entities(self, ts) -> list:
+        """The planned tip path (one line strip over every leg) and the robot file's obstacles."""
+        out = []
+        if self._plan_legs and self._plan_origin is None:
+            rho, stamps = self.state("desired")
+            self._plan_origin = rho if all(stamps) else None
+        if self._plan_legs and self._plan_origin is not None:
+            if self._plan_tip is None:
+                here, waypoints = self._plan_origin, []
+                for _, _, goals in self._plan_legs:   # a segment a leg does not name stays where it is
+                    here = here.copy()
+                    for s, position in goals.items():
+                        here[s] = position
+                    waypoints.append(here)
+                self._plan_tip = tip_path(self.robot, self._plan_origin, waypoints)
+            line = fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, thickness=0.001, color=_color(PLAN_COLOR),
+                                    points=[fm.Point3(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+                                            for p in self._plan_tip])
+            out.append(fm.SceneEntity(timestamp=ts, frame_id=BASE_FRAME, id="plan/tip_path", lines=[line],
+                                      metadata=[fm.KeyValuePair(key="waypoints", value=str(len(self._plan_legs)))]))
+        if self.robot.obstacles:
+            spheres = [fm.SpherePrimitive(pose=_pose(_translation(o.center_m)),
+                                          size=fm.Vector3(x=2 * o.radius_m, y=2 * o.radius_m, z=2 * o.radius_m),
+                                          color=_color(OBSTACLE_COLOR)) for o in self.robot.obstacles]
+            out.append(fm.SceneEntity(timestamp=ts, frame_id=BASE_FRAME, id="obstacles", spheres=spheres,
+                                      metadata=[fm.KeyValuePair(key="obstacles", value=str(len(spheres)))]))
+        return out
 
     @staticmethod
     def _transform(ts, child: str, T: np.ndarray) -> fm.FrameTransform:

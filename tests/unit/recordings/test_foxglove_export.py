@@ -159,3 +159,37 @@ def test_a_missing_recording_is_one_clear_error(tmp_path):
 
     with pytest.raises(ClarkeError, match="no such recording"):
         export_foxglove(tmp_path / "none.mcap", tmp_path / "out.mcap")
+
+
+def test_the_scene_shows_the_obstacles_and_the_planned_path_through_every_waypoint(tmp_path):
+    """A via-point planner's path and two obstacles of the robot file: the scene's obstacle spheres are the
+    robot file's, and its planned tip path passes through the tip of every waypoint (common.path_motion.tip_path)."""
+    import copy
+
+    from common.path_motion import tip_path
+    from common.robot import robot_from_dict
+
+    data = copy.deepcopy(paper_demo().to_dict())
+    data["obstacles"] = [{"center_m": [0.05, 0.0, 0.2], "radius_m": 0.01}, {"center_m": [-0.1, 0.1, 0.1],
+                                                                           "radius_m": 0.02}]
+    robot = robot_from_dict(data)
+    motion = plan_demo_motion(robot, 1, planner="component_helpers:ViaPlanner")
+    res = simulate(robot, motion, 1, closed_loop=True, settle_s=0.2)
+    write_simulation(tmp_path / "run.mcap", res, {"loop": "closed", "source": "test"})
+    export_foxglove(tmp_path / "run.mcap", tmp_path / "run.foxglove.mcap")
+    with open(tmp_path / "run.foxglove.mcap", "rb") as f:
+        reader = make_reader(f)
+        info = reader.get_summary()
+        scene_channel = next(cid for cid, ch in info.channels.items() if ch.topic == "/scene")
+        decode = decoder(info.schemas[info.channels[scene_channel].schema_id].name, "protobuf",
+                         info.schemas[info.channels[scene_channel].schema_id].data)
+        last = [decode(m.data) for _, ch, m in reader.iter_messages() if ch.id == scene_channel][-1]
+    entities = {e["id"]: e for e in last["entities"]}
+    spheres = entities["obstacles"]["spheres"]
+    assert [[s["pose"]["position"].get(a, 0.0) for a in "xyz"] for s in spheres] == [[0.05, 0.0, 0.2], [-0.1, 0.1, 0.1]]
+    assert [s["size"]["x"] for s in spheres] == [0.02, 0.04]
+    path = np.array([[p.get(a, 0.0) for a in "xyz"] for p in entities["plan/tip_path"]["lines"][0]["points"]])
+    legs = motion.trajectory.legs
+    want = tip_path(robot, motion.starts, [leg.goals for leg in legs])
+    np.testing.assert_allclose(path, want, atol=1e-12)
+    assert entities["plan/tip_path"]["metadata"][0]["value"] == "2"
