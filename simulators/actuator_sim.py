@@ -5,7 +5,10 @@ Each node integrates :math:`T_1\\dot y + y = u` exactly at its own fixed step ``
 target u from the segment's command frames (checked by CRC and alive counter; a rejected
 frame leaves the target unchanged), and sends a feedback frame (position plus uniform noise of
 the robot file's amplitude, seeded) every ``sim_feedback_period_s`` and a heartbeat every
-``heartbeat_period_s``.
+``heartbeat_period_s``. With the setting ``sim_joint_bias_m`` each node has a constant joint bias
+b (tendon slack, friction; :mod:`common.actuator`): the joint is at the PT1 state plus b, and its
+feedback reports that (:meth:`SimulatedActuators.joint_position_m`); the command still sets the
+PT1 target.
 
 Schedule. Simulated time is tied to the monotonic clock, not to the number of loop passes:
 
@@ -46,7 +49,7 @@ from typing import Callable
 
 import numpy as np
 
-from common.actuator import PT1Actuators
+from common.actuator import PT1Actuators, joint_bias_from_spec
 from common import config
 from common.config import Settings
 from common.errors import ValidationError
@@ -115,13 +118,17 @@ class SimulatedActuators:
         plant = robot.plant
         seeds = np.random.SeedSequence(settings.plant_seed).spawn(len(robot.segments) + 1)
         start = np.array(settings.sim_start_clarke_m, dtype=float).reshape(-1, 2) if settings.sim_start_clarke_m else None
+        counts = [seg.n for seg in robot.segments]
+        bias = joint_bias_from_spec(counts, settings.sim_joint_bias_m, "sim_joint_bias_m")
+        first = np.cumsum([0] + counts)
         self.nodes: dict[int, PT1Actuators] = {}
         self.targets: dict[int, np.ndarray] = {}
         for s in self.segments:
             seg = robot.segments[s]
             y0 = seg.layout.joints_from_clarke(start[s]) if start is not None else np.zeros(seg.n)
             self.nodes[s] = PT1Actuators(y0, plant.time_constant_s, self.step_s, plant.noise_amplitude_m,
-                                         np.random.default_rng(seeds[s]))
+                                         np.random.default_rng(seeds[s]),
+                                         None if bias is None else bias[first[s]:first[s + 1]])
             self.targets[s] = y0.copy()
         self.fault_rng = np.random.default_rng(seeds[-1])
         self.counters = AliveCounters()
@@ -146,6 +153,11 @@ class SimulatedActuators:
         self.cpu_s = 0.0   # CPU time of run()'s thread [s]
         self._feedback_due: _Due | None = None
         self._heartbeat_due: _Due | None = None
+
+    def joint_position_m(self, segment: int) -> np.ndarray:
+        """Where the joints of ``segment`` really are [m], without noise: the PT1 state plus the bias."""
+        with self.lock:
+            return self.nodes[segment].joint_position_m
 
     # ------------------------------------------------------------ faults
     def set_faults(self, silence=None, unsilence=None, drop_prob=None, corrupt_prob=None, delay_s=None) -> dict:
