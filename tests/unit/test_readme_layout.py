@@ -18,7 +18,8 @@ OTHER_FOLDERS = {
     "examples/": "`read_all_keys.py`: every message with nothing but zenoh and msgpack; `robots/`: robot "
                  "files of six and eight segments, 3 to 6 joints each, one with an uneven joint layout; "
                  "`lab_components/`: a package of another lab's components (an LQR with integral action, "
-                 "[its README](examples/lab_components/README.md))",
+                 "a planner around obstacles, [its README](examples/lab_components/README.md)); "
+                 "`robots/obstacle.toml`: the paper's robot with two obstacles in the way",
     "tests/": "unit (with property tests), command-line, integration (real processes over real Zenoh), "
               "vcan (SocketCAN, in the test VM), netns (hosts as network namespaces) and docker layers; "
               "`bin/test` runs them all, `bin/test --quick` the first three",
