@@ -139,10 +139,11 @@ class PT1Actuators:
 
     def measure(self) -> np.ndarray:
         """The position as a sensor reports it: the joint position :math:`y + b` plus uniform noise [m]."""
+        y = self.position_m if self.bias_m is None else self.position_m + self.bias_m
         if self.noise_amplitude_m == 0.0:
-            return self.joint_position_m
+            return y.copy() if y is self.position_m else y
         a = self.noise_amplitude_m
-        return self.joint_position_m + self.rng.uniform(-a, a, self.position_m.shape)
+        return y + self.rng.uniform(-a, a, self.position_m.shape)
 
 
 class PT1Joints:

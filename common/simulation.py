@@ -13,6 +13,9 @@ With ``feedback_delay_s`` > 0 the controller gets, at step k, the sensor reading
 steps the first reading, held), as a networked loop with a late feedback path does; that
 delayed reading is what the result records as measured (live, the bridge stamps a delayed
 feedback frame with its arrival), and ``true_joints`` stays the plant at step k.
+With ``joint_bias_m`` the plant's joints are the PT1 state plus a constant bias b per joint
+(tendon slack, friction; :mod:`common.actuator`): the sensors measure that, and ``true_joints``
+is that (where the tendon is); the controller sees only the part :math:`E b` of eq. (5).
 The controller of each segment is the component the robot file names (:mod:`common.components`),
 called once per segment and step through :func:`common.components.step_command`, exactly as
 the controller service calls it; a step that fails ends the run with its
@@ -29,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .actuator import PT1Actuators
+from .actuator import MAX_JOINT_BIAS_M, PT1Actuators
 from .components import build_controllers, desired, step_command
 from .errors import ValidationError
 from .robot import RobotConfig
@@ -39,6 +42,7 @@ from .path_motion import plan_path_motion
 from .planner_components import PlanRequest, Refusal, build_planner, plan_path
 from .trajectory import MODES, Trajectory
 from .trajectory_components import build_trajectories
+from .validate import finite_array
 
 
 @dataclass
@@ -152,7 +156,7 @@ def feedback_delay_samples(feedback_delay_s: float, sample_time_s: float) -> int
 
 def simulate(robot: RobotConfig, motion: Motion, seed: int, closed_loop: bool = True,
              settle_s: float = 2.0, controller: str | None = None,
-             feedback_delay_s: float = 0.0) -> SimulationResult:
+             feedback_delay_s: float = 0.0, joint_bias_m=None) -> SimulationResult:
     """Run the sampled loop from the start configuration until ``settle_s`` after the motion ends.
 
     The noise generator is seeded from ``seed`` independently of the planner, so the open and
@@ -160,7 +164,10 @@ def simulate(robot: RobotConfig, motion: Motion, seed: int, closed_loop: bool = 
     ``controller``: every segment's component (``--controller``), over the robot file's.
     ``feedback_delay_s`` [s]: the measurement reaches the controller that late, rounded to
     whole samples (:func:`feedback_delay_samples`; module docstring); 0, the default, is the
-    loop without delay.
+    loop without delay. ``joint_bias_m``: every joint's constant bias [m], shape ``(N,)`` stacked
+    over segments (base first), each :math:`|b| \\le` 10 mm, or None (the default: none); the
+    plant's joints are the PT1 state plus it (module docstring). Raises ValidationError naming
+    ``joint_bias_m`` for a bad one.
     """
     import time
 
@@ -177,8 +184,15 @@ def simulate(robot: RobotConfig, motion: Motion, seed: int, closed_loop: bool = 
     dec_t = _block([seg.layout.decoder for seg in robot.segments]).T.copy()   # (2S, N)
     enc_t = _block([seg.layout.encoder for seg in robot.segments]).T.copy()   # (N, 2S)
     start_joints = motion.starts.reshape(-1) @ dec_t
+    if joint_bias_m is not None:
+        joint_bias_m = finite_array("joint_bias_m", joint_bias_m)
+        if joint_bias_m.shape != start_joints.shape or np.abs(joint_bias_m).max(initial=0.0) > MAX_JOINT_BIAS_M:
+            raise ValidationError(f"joint_bias_m must be {start_joints.shape[0]} biases (every joint, stacked over "
+                                  f"segments) with |b| <= {MAX_JOINT_BIAS_M:g} m, got shape {joint_bias_m.shape}, "
+                                  f"largest |b| {np.abs(joint_bias_m).max(initial=0.0):g} m")
     noise_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(2)[1])
-    actuators = PT1Actuators(start_joints, plant.time_constant_s, ts, plant.noise_amplitude_m, noise_rng)
+    actuators = PT1Actuators(start_joints, plant.time_constant_s, ts, plant.noise_amplitude_m, noise_rng,
+                             bias_m=joint_bias_m)
     hosted = list(build_controllers(robot, sample_time_s=ts, override=controller).values()) if closed_loop else []
     for h in hosted:
         h.component.reset()
@@ -190,7 +204,7 @@ def simulate(robot: RobotConfig, motion: Motion, seed: int, closed_loop: bool = 
     command = np.empty((steps, S, 2))
     readings = collections.deque(maxlen=feedback_delay_samples(feedback_delay_s, ts) + 1)   # [k-d, ..., k]
     for k in range(steps):
-        true_j[k] = actuators.position_m
+        true_j[k] = actuators.joint_position_m
         readings.append(actuators.measure())
         m = readings[0]
         meas_j[k] = m
