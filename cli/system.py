@@ -13,7 +13,7 @@ def cmd_simulate(args) -> int:
     summary = run_simulation(args.out, seed=args.seed, segment_count=args.segment_count, mode=args.mode,
                              robot_file=args.robot_file, settle_s=args.settle, progress=_out,
                              controller=args.controller, feedback_delay_s=args.feedback_delay_s,
-                             planner=args.planner, trajectory=args.trajectory)
+                             planner=args.planner, trajectory=args.trajectory, joint_bias_m=args.joint_bias_m)
     o = summary["overall"]
     if not o["all_within_limits"]:
         _out("FAILED: a segment exceeded v_max or a_max (see summary.json)")
@@ -56,6 +56,10 @@ def add_commands(sub) -> None:
     s.add_argument("--feedback-delay-s", dest="feedback_delay_s", type=float, default=0.0, metavar="S",
                    help="the measurements reach the controller S seconds late, rounded to samples "
                         "(default 0; live: the setting sim_delay_s)")
+    s.add_argument("--joint-bias-m", dest="joint_bias_m", default=None, metavar="B[,B...]",
+                   help="a constant joint bias of the plant in m (tendon slack, friction): one number on joint 0 of "
+                        "every segment, or one per joint of the robot separated by commas; |B| <= 0.01 "
+                        "(default none; live: the setting sim_joint_bias_m)")
     _controller_option(s)
     s.set_defaults(func=cmd_simulate)
 

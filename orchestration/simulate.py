@@ -15,6 +15,7 @@ import os
 import time
 from pathlib import Path
 
+from common.actuator import joint_bias_from_spec
 from common.components import build_controllers
 from common.errors import ConfigError
 from common.limits import check_duration, check_seed, check_simulated_samples
@@ -58,7 +59,8 @@ def draw_or_skip(closed, out_dir: Path, open_loop=None, progress=lambda line: No
 def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None = None, mode: str | None = None,
                    robot_file: str | Path | None = None, settle_s: float = 2.0,
                    progress=lambda line: None, controller: str | None = None,
-                   feedback_delay_s: float = 0.0, planner: str | None = None, trajectory: str | None = None) -> dict:
+                   feedback_delay_s: float = 0.0, planner: str | None = None, trajectory: str | None = None,
+                   joint_bias_m=None) -> dict:
     """Simulate, record, plot (without matplotlib: skipped, one progress line) and summarize; returns the summary dict.
 
     ``robot_file`` None: ``CLARKE_ROBOT_FILE``, else the paper robot (as every command takes it).
@@ -72,6 +74,10 @@ def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None
     (:func:`common.simulation.simulate`; recorded in the run info); default none. ``planner`` and
     ``trajectory``: the robot's planner and every segment's trajectory generator, over the robot
     file's (:func:`common.simulation.plan_demo_motion`); with ``trajectory`` the ``mode`` is not used.
+    ``joint_bias_m`` (``--joint-bias-m``): a constant joint bias [m] in the plant of both loops, one
+    number (joint 0 of every simulated segment) or one per joint, or a string of them separated by
+    commas (:func:`common.actuator.joint_bias_from_spec`: finite, :math:`|b| \\le` 10 mm); recorded
+    in the run info as every joint's bias; default none.
     """
     check_seed("seed", seed)
     settle_s = check_duration("settle_s", settle_s)
@@ -80,6 +86,7 @@ def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None
     if segment_count is not None:
         robot = robot.with_segment_count(segment_count)
     segments = len(robot.segments)
+    bias = joint_bias_from_spec([seg.n for seg in robot.segments], joint_bias_m, "--joint-bias-m")
     names = sorted({h.name for h in build_controllers(robot, override=controller).values()})
     if trajectory and mode:
         raise ConfigError(f"--mode {mode} picks a built-in trajectory generator, --trajectory {trajectory} another: "
@@ -96,11 +103,13 @@ def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None
                 else "")
              + f"; planner {motion.planner}, trajectory {', '.join(sorted(set(motion.generators)))}"
              + f"; controller {', '.join(names)}"
-             + (f"; feedback delay {delay_samples} samples" if feedback_delay_s else ""))
+             + (f"; feedback delay {delay_samples} samples" if feedback_delay_s else "")
+             + (f"; joint bias on {int((bias != 0).sum())} joints, |b| <= {abs(bias).max() * 1e3:g} mm"
+                if bias is not None else ""))
     results = {}
     for loop in ("closed", "open"):
         res = simulate(robot, motion, seed, closed_loop=(loop == "closed"), settle_s=settle_s, controller=controller,
-                       feedback_delay_s=feedback_delay_s)
+                       feedback_delay_s=feedback_delay_s, joint_bias_m=bias)
         simulated = res.time_s[-1] + robot.framework.sample_time_s
         progress(f"{loop} loop: {len(res.time_s)} samples of {robot.framework.sample_time_s * 1e3:g} ms, "
                  f"{simulated:.2f} s simulated in {res.wall_time_s * 1e3:.1f} ms "
@@ -108,7 +117,8 @@ def run_simulation(out_dir: str | Path, seed: int = 0, segment_count: int | None
         t = time.perf_counter()
         info = {"loop": loop, "seed": seed, "mode": mode, "segments": segments, "source": "clarke simulate",
                 "feedback_delay_s": float(feedback_delay_s), "planner": motion.planner,
-                "trajectory": ",".join(motion.generators)}
+                "trajectory": ",".join(motion.generators),
+                "joint_bias_m": "" if bias is None else ",".join(repr(float(x)) for x in bias)}
         path = out / f"{loop}_loop.mcap"
         count = write_simulation(path, res, info)
         progress(f"recorded {count} messages to {path} in {(time.perf_counter() - t) * 1e3:.0f} ms")
