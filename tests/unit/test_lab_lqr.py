@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from common.actuator import joint_bias_from_spec
 from common.components import build_controllers, controller_context, desired, load_controller_class
 from common.errors import ConfigError
 from common.robot import load_robot
@@ -153,3 +154,31 @@ def test_offline_with_20ms_feedback_delay_the_lqr_tracks_better_than_p(seed):
     lqr = _true_rms(simulate(robot, motion, seed, feedback_delay_s=DELAY_S))
     p = _true_rms(simulate(robot, motion, seed, feedback_delay_s=DELAY_S, controller="p"))
     assert lqr < 0.5 * p, (lqr, p)
+
+
+def _final_errors(result) -> tuple[np.ndarray, np.ndarray]:
+    """Per segment the final error [m] over the last 0.5 s (summary.json's window) of the measured Clarke coordinates
+    against the goal (inf-norm), and summary.json's ``final_m`` of the measured joints."""
+    tail = result.time_s >= result.time_s[-1] - 0.5
+    clarke, joints = [], []
+    for s, seg in enumerate(result.robot.segments):
+        goal = result.motion.goals[s]
+        clarke.append(np.abs(result.measured_position[tail, s].mean(axis=0) - goal).max())
+        joints.append(np.abs(result.measured_joints[s][tail].mean(axis=0) - seg.layout.joints_from_clarke(goal)).max())
+    return np.array(clarke), np.array(joints)
+
+
+def test_offline_under_a_constant_joint_bias_the_lqr_leaves_a_fifth_of_ps_final_error():
+    """Paper robot, seed 0, +0.5 mm on joint 0 of every segment (clarke simulate --joint-bias-m 0.0005), LQR with its
+    defaults: P keeps E b / (1 + k_p) = 0.2 mm / 11 of the Clarke coordinates (measured 0.017-0.019 mm), the LQR's
+    integral takes it out (measured 0.0004-0.0014 mm, below 0.2 x P's on every segment). In the joints both keep
+    (I - DE) b, 0.29-0.31 mm that no controller on the manifold sees; the LQR's final_m is P's less P's share."""
+    robot = load_robot(None)
+    motion = plan_demo_motion(robot, 0)
+    bias = joint_bias_from_spec([seg.n for seg in robot.segments], 0.0005)
+    runs = {name: _final_errors(simulate(robot, motion, 0, controller=name, joint_bias_m=bias)) for name in ("p", LQR)}
+    (p_clarke, p_joints), (lqr_clarke, lqr_joints) = runs["p"], runs[LQR]
+    share = 0.0002 / 11.0                                     # E b / (1 + k_p) [m]
+    assert np.all(np.abs(p_clarke - share) < 0.25 * share), p_clarke
+    assert np.all(lqr_clarke < 0.2 * p_clarke), (lqr_clarke, p_clarke)
+    assert np.all(lqr_joints > 0.29e-3) and np.all(p_joints - lqr_joints > 0.5 * share), (p_joints, lqr_joints)
