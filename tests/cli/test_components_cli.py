@@ -73,7 +73,7 @@ def test_controller_p_by_flag_is_the_default(tmp_path):
 
 
 BAD = [
-    ({"flag": "lqr"}, "controller 'lqr' is not installed"),
+    ({"flag": "mpc"}, "controller 'mpc' is not installed"),
     ({"flag": "component_helpers:NoStep"}, "NoStep is not a controller class: it lacks step()"),
     ({"flag": "no_such_lab_module:Ctl"}, "module 'no_such_lab_module' does not import: ModuleNotFoundError"),
     ({"table": '[framework.controller]\ncomponent = "pd"\nk_i = 1.0\n'},
