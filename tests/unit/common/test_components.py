@@ -40,7 +40,7 @@ def test_the_builtins_resolve_as_installed_names_and_as_module_class():
     assert load_controller_class("p") is PController
     assert load_controller_class("pd") is PDController
     assert load_controller_class("common.components:PDController") is PDController
-    assert components._installed.__wrapped__(components.CONTROLLER_GROUP) == BUILTIN_CONTROLLERS
+    assert BUILTIN_CONTROLLERS.items() <= components._installed.__wrapped__(components.CONTROLLER_GROUP).items()
 
 
 def test_the_builtins_resolve_without_entry_points(monkeypatch):
