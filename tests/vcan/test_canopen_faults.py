@@ -164,7 +164,12 @@ def test_a_rogue_sync_is_a_fault_of_the_bus_within_one_sample(system):
         rogue.shutdown()
     st = _wait_fault(system, "bus", t0)
     assert st["detail"]["canopen"]["faults"].get("bus") == "foreign_sync", st["detail"]["canopen"]
-    assert st["detail"]["canopen"]["foreign"]["last"] == {"kind": "foreign_sync", "cob_id": "0x080"}
+    # The fault names the SYNC; the drives' answers to a rogue SYNC that lands between two of the
+    # master's may be counted extra_tpdo afterwards (seen once in the VM: the last foreign frame
+    # was 0x194), so the counts, not the last frame, show the foreign SYNCs.
+    foreign = st["detail"]["canopen"]["foreign"]
+    assert foreign["counts"].get("foreign_sync", 0) >= 1, foreign
+    print(f"foreign frames while the rogue sent: {foreign['counts']}, the last {foreign['last']}")
     frames = system.frames()
     first = _first(frames, lambda f: f.kind == "sync", t0 - 1e-3)
     stops = _quick_stops(frames, t0, set(DRIVES))
