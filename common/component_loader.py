@@ -24,6 +24,7 @@ import functools
 import importlib
 import importlib.metadata
 import inspect
+import math
 import types
 import typing
 from dataclasses import dataclass
@@ -206,6 +207,22 @@ def specs(wide_table: dict | None, own_tables: list, override: str | None, defau
         name = own.pop("component", name_default)
         out.append(ComponentSpec(name, {**(wide if name == name_default else {}), **own}))
     return out
+
+
+def number_pair(value) -> tuple[tuple[float, float] | None, str]:
+    """A component's ``(re, im)``, checked: ``((re, im), "")`` as floats, or ``(None, kind)`` with
+    ``kind`` ``"shape"`` (not two numbers; booleans and strings are none) or ``"non_finite"``
+    (NaN or Inf). The hosts turn ``kind`` into a :class:`~common.errors.ComponentError`."""
+    try:
+        re, im = value
+        if isinstance(re, (bool, str, bytes)) or isinstance(im, (bool, str, bytes)):
+            return None, "shape"
+        re, im = float(re), float(im)
+    except (TypeError, ValueError):
+        return None, "shape"
+    if not (math.isfinite(re) and math.isfinite(im)):
+        return None, "non_finite"
+    return (re, im), ""
 
 
 def one_line(exc: BaseException) -> str:

@@ -32,12 +32,11 @@ default, and ``pd``) are registered there by the project's pyproject.toml and al
 from __future__ import annotations
 
 import importlib  # noqa: F401 -- the tests patch importlib.metadata through this module
-import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from .component_loader import (KINDS, ComponentSpec, _installed, check_parameters, construct, installed,  # noqa: F401
-                               load_class, one_line, parameters, specs)
+                               load_class, number_pair, one_line, parameters, specs)
 from .control import ClarkeController
 from .errors import ComponentError, ConfigError
 from .layout import JointLayout
@@ -257,16 +256,13 @@ def step_command(hosted: HostedController, desired: Desired, measured, t: float)
         re, im = result
         if isinstance(re, float) and isinstance(im, float) and re - re == 0.0 and im - im == 0.0:   # finite
             return result
-    try:
-        re, im = result
-        if isinstance(re, (bool, str, bytes)) or isinstance(im, (bool, str, bytes)):
-            raise TypeError
-        re, im = float(re), float(im)
-    except (TypeError, ValueError):
-        raise ComponentError("shape", _where(hosted) + f"returned {result!r:.80}, not (re, im)") from None
-    if not (math.isfinite(re) and math.isfinite(im)):
+    pair, kind = number_pair(result)
+    if kind == "shape":
+        raise ComponentError("shape", _where(hosted) + f"returned {result!r:.80}, not (re, im)")
+    if kind:
+        re, im = (float(x) for x in result)
         raise ComponentError("non_finite", _where(hosted) + f"returned ({re!r}, {im!r})")
-    return re, im
+    return pair
 
 
 def _where(hosted: HostedController) -> str:

@@ -35,7 +35,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from .clarke import workspace_excess
-from .component_loader import construct, load_class, one_line, specs
+from .component_loader import construct, load_class, number_pair, one_line, specs
 from .errors import ComponentError
 from .sampler import sample_clarke
 
@@ -179,17 +179,13 @@ def _where(hosted: HostedPlanner) -> str:
 
 
 def _point(hosted: HostedPlanner, k: int, s, value) -> np.ndarray:
-    try:
-        re, im = value
-        if isinstance(re, (bool, str, bytes)) or isinstance(im, (bool, str, bytes)):
-            raise TypeError
-        out = np.array([float(re), float(im)])
-    except (TypeError, ValueError):
-        raise ComponentError("shape", _where(hosted) + f"waypoint {k}: segment {s!r}: {value!r:.60} is not "
-                                                       f"(re, im)") from None
-    if not np.isfinite(out).all():
-        raise ComponentError("non_finite", _where(hosted) + f"waypoint {k}: segment {s}: {out.tolist()}")
-    return out
+    pair, kind = number_pair(value)
+    if kind == "shape":
+        raise ComponentError("shape", _where(hosted) + f"waypoint {k}: segment {s!r}: {value!r:.60} is not (re, im)")
+    if kind:
+        raise ComponentError("non_finite", _where(hosted) + f"waypoint {k}: segment {s}: "
+                                                            f"{[float(x) for x in value]}")
+    return np.array(pair)
 
 
 def plan_path(hosted: HostedPlanner, request: PlanRequest):

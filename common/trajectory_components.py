@@ -37,7 +37,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-from .component_loader import construct, load_class, one_line, specs
+from .component_loader import construct, load_class, number_pair, one_line, specs
 from .components import ControllerContext, controller_context
 from .errors import ComponentError
 from .replan import ReplanInput, ReplanResult, replan, replan_duration
@@ -145,18 +145,6 @@ def _where(hosted: HostedTrajectory) -> str:
     return f"segment {hosted.context.segment}: trajectory generator {hosted.name!r} "
 
 
-def _pair(value) -> tuple[float, float] | None:
-    """``value`` as two finite floats, or None."""
-    try:
-        re, im = value
-        if isinstance(re, (bool, str, bytes)) or isinstance(im, (bool, str, bytes)):
-            return None
-        re, im = float(re), float(im)
-    except (TypeError, ValueError):
-        return None
-    return (re, im) if math.isfinite(re) and math.isfinite(im) else None
-
-
 def plan_motion(hosted: HostedTrajectory, request: TrajectoryRequest) -> TrajectoryPlan:
     """``hosted``'s ``plan(request)``, its answer checked.
 
@@ -223,20 +211,12 @@ def state_of(hosted: HostedTrajectory, motion, t: float):
         p, v, a, j = state
     except (TypeError, ValueError):
         raise ComponentError("shape", _where(hosted) + f"state_at returned {state!r:.80}, not (p, v, a, j)") from None
-    out = tuple(_pair(x) for x in (p, v, a, j))
-    if None in out:
-        kind = "shape" if any(_pair_shape_bad(x) for x in (p, v, a, j)) else "non_finite"
+    checked = [number_pair(x) for x in (p, v, a, j)]
+    kinds = {kind for _, kind in checked if kind}
+    if kinds:
+        kind = "shape" if "shape" in kinds else "non_finite"
         raise ComponentError(kind, _where(hosted) + f"state_at({t!r}) returned {state!r:.120}")
-    return out
-
-
-def _pair_shape_bad(value) -> bool:
-    try:
-        re, im = value
-        float(re), float(im)
-    except (TypeError, ValueError):
-        return True
-    return isinstance(re, (bool, str, bytes)) or isinstance(im, (bool, str, bytes))
+    return tuple(pair for pair, _ in checked)
 
 
 __all__ = ["TrajectoryRequest", "TrajectoryPlan", "PaperTrajectory", "ExactTrajectory", "HostedTrajectory",

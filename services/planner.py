@@ -166,10 +166,10 @@ class Planner:
             took = time.perf_counter() - t0
             self.svc.stats.latency(f"component_plan:{self.planner.name}", took)
         if took > self.settings.planner_budget_s:
-            self._component_error(ComponentError("too_slow", f"planner {self.planner.name!r} took {took:.3g} s, "
-                                                             f"over its budget of {self.settings.planner_budget_s:.3g} s"))
-            raise PlanRefused("too_slow", f"planner {self.planner.name!r} took {took:.3g} s, over planner_budget_s = "
-                                          f"{self.settings.planner_budget_s:.3g} s")
+            detail = (f"planner {self.planner.name!r} took {took:.3g} s, over planner_budget_s = "
+                      f"{self.settings.planner_budget_s:.3g} s")
+            self._component_error(ComponentError("too_slow", detail))
+            raise PlanRefused("too_slow", detail)
         if isinstance(path, Refusal):
             raise PlanRefused(path.reason, path.detail)
         return path

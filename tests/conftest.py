@@ -17,6 +17,18 @@ if str(_TESTS.parent) not in sys.path:
     sys.path.insert(1, str(_TESTS.parent))
 
 
+#: The other lab's package (examples/lab_components), importable in a test module through :func:`lab_on_path`.
+LAB_COMPONENTS = _TESTS.parent / "examples" / "lab_components"
+
+
+@pytest.fixture(scope="module")
+def lab_on_path():
+    """examples/lab_components on sys.path for one test module (``pytestmark = pytest.mark.usefixtures("lab_on_path")``)."""
+    sys.path.insert(0, str(LAB_COMPONENTS))
+    yield LAB_COMPONENTS
+    sys.path.remove(str(LAB_COMPONENTS))
+
+
 def _netns_unavailable() -> str | None:
     import os
     import shutil

@@ -25,12 +25,7 @@ ROBOT_FILE = LAB / "robots" / "paper_delay20ms.toml"
 DELAY_S = 0.02
 
 
-@pytest.fixture(scope="module", autouse=True)
-def lab_on_path():
-    """examples/lab_components on sys.path for this module only."""
-    sys.path.insert(0, str(LAB))
-    yield
-    sys.path.remove(str(LAB))
+pytestmark = pytest.mark.usefixtures("lab_on_path")     # examples/lab_components importable (tests/conftest.py)
 
 
 @pytest.fixture(scope="module")

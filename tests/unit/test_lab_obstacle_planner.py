@@ -30,12 +30,7 @@ ROBOT_FILE = ROOT / "examples" / "robots" / "obstacle.toml"
 COMPONENT = "lab_components.obstacle_planner:ObstaclePlanner"
 
 
-@pytest.fixture(scope="module", autouse=True)
-def lab_on_path():
-    """examples/lab_components on sys.path for this module only."""
-    sys.path.insert(0, str(LAB))
-    yield
-    sys.path.remove(str(LAB))
+pytestmark = pytest.mark.usefixtures("lab_on_path")     # examples/lab_components importable (tests/conftest.py)
 
 
 @pytest.fixture(scope="module")
